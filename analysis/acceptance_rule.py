@@ -25,7 +25,7 @@ import math
 import numpy as np
 
 from core.constants import LAMBDA_L1_M
-from core.dd import DdEpoch, dd_covariance
+from core.gnss.dd import DdEpoch, dd_covariance
 from core.fusion import AttitudeHint, FusionParams, GnssFixer
 
 D = math.pi / 180.0

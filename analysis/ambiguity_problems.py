@@ -4,7 +4,7 @@ Used by analysis/montecarlo_lambda.py, analysis/bench_lambda.py and the ambiguit
 
 * :func:`site_skies` -- satellite line-of-sight vectors (ENU) at the real site of
   shared/data/real/septentrio_2rx_1m_static_matrtklib from its broadcast ephemerides
-  (core.orbit, core.geodesy, drivers.rinex), one sky every ``step_s`` over the fit window.
+  (core.gnss.orbit, core.geodesy, drivers.gnss.rinex), one sky every ``step_s`` over the fit window.
 * :func:`random_sky` -- satellites at random azimuth / elevation (for n > 11, where one GPS
   sky has too few satellites).
 * :func:`single_epoch_problem` -- simulate two receivers on a short baseline for one epoch
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from core.constants import LAMBDA_L1_M
-from core.fixed_baseline import select_primary
+from core.gnss.fixed_baseline import select_primary
 from analysis.shared_data import real_data
 
 SITE_DIR = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / \
@@ -40,8 +40,8 @@ def _site_dir() -> Path:
 def site_skies(step_s: float = 300.0, mask_deg: float = 10.0) -> list[tuple[np.ndarray, np.ndarray]]:
     """[(los_enu (k, 3), elevation_rad (k,)), ...] at the real site, every ``step_s``."""
     from core.geodesy import ecef_to_enu, geodetic_to_ecef
-    from core.orbit import EphemerisStore, sat_state
-    from drivers.rinex import read_nav
+    from core.gnss.orbit import EphemerisStore, sat_state
+    from drivers.gnss.rinex import read_nav
 
     d = _site_dir()
     lat, lon, h = (float(v) for v in (d / "base_position.txt").read_text().split()[:3])
@@ -99,7 +99,7 @@ def baseline_enu(length_m: float, yaw_rad: float, pitch_rad: float) -> np.ndarra
 
 def lowest_dop_triple(G: np.ndarray) -> np.ndarray:
     """The three rows of G with the lowest DOP (paper: the primary measurements H_p), as
-    chosen by :func:`core.fixed_baseline.select_primary`; empty if there is no non-singular
+    chosen by :func:`core.gnss.fixed_baseline.select_primary`; empty if there is no non-singular
     triple (or fewer than three rows)."""
     try:
         return np.array(select_primary(G).indices, dtype=np.int64)

@@ -2,14 +2,14 @@
 
 Rows:
 
-* ``float_filter update, 12 sats`` -- :meth:`core.float_filter.FloatFilter.update` with 11 DDs
+* ``float_filter update, 12 sats`` -- :meth:`core.gnss.float_filter.FloatFilter.update` with 11 DDs
   (phase + code, 14 states), on a synthetic sky that drifts slowly (so every epoch is a full,
   steady-state update: no states added or removed);
 * ``float_filter ref change, 12 sats`` -- an update that also re-references the ambiguities;
-* ``dd_build (spp + dd), Septentrio pair`` -- :meth:`core.dd.DdBuilder.build` on the real pair
+* ``dd_build (spp + dd), Septentrio pair`` -- :meth:`core.gnss.dd.DdBuilder.build` on the real pair
   (point solution of a, clock of b, slip tests, alignment, masks; 9 common satellites);
-* ``fixed_baseline + primary triple`` -- :func:`core.fixed_baseline.solve_fixed` plus
-  :func:`core.fixed_baseline.select_primary` on the same DDs.
+* ``fixed_baseline + primary triple`` -- :func:`core.gnss.fixed_baseline.solve_fixed` plus
+  :func:`core.gnss.fixed_baseline.select_primary` on the same DDs.
 
 Values are microseconds: the median of the per-call times over ``n`` calls (one thread).
 """
@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from core.constants import LAMBDA_L1_M
-from core.dd import DdBuilder, DdEpoch, DdParams, dd_covariance, pair_epochs
-from core.fixed_baseline import select_primary, solve_fixed
-from core.float_filter import FloatFilter, FloatFilterParams
+from core.gnss.dd import DdBuilder, DdEpoch, DdParams, dd_covariance, pair_epochs
+from core.gnss.fixed_baseline import select_primary, solve_fixed
+from core.gnss.float_filter import FloatFilter, FloatFilterParams
 from analysis.shared_data import real_data
 
 SEPT = real_data('septentrio_2rx_1m_static_matrtklib')
@@ -87,7 +87,7 @@ def run(quick: bool = False) -> list[dict]:
                  "n": len(times)})
 
     if (SEPT / "base.obs").exists():
-        from drivers.rinex import read_nav, read_obs
+        from drivers.gnss.rinex import read_nav, read_obs
         store = read_nav(SEPT / "base.nav").ephemeris_store()
         pairs = list(pair_epochs(read_obs(SEPT / "base.obs", "a").epochs,
                                  read_obs(SEPT / "rover.obs", "b").epochs))

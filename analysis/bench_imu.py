@@ -4,14 +4,14 @@ A stream of the ``full`` set-up as the bridge sends it at 265 Hz (three gyro chi
 GYRO_OUT, TEMP_OUT, DIAG_STAT, one accelerometer frame with TEMP and, every 26th tick, a
 magnetometer frame with STATUS: about 4.04 frames per tick) is encoded once, then timed:
 
-* ``serial bridge parse`` -- :class:`drivers.bridge.BridgeParser` over 4096-byte reads;
+* ``serial bridge parse`` -- :class:`drivers.imu.bridge.BridgeParser` over 4096-byte reads;
 * ``serial bridge parse + decode`` -- the same, every frame through :class:`drivers.imu.ImuDecoder`
   into the three rings (clock fit, calibration, tick assembly): what a serial reader thread does;
 * ``CAN parse + decode`` -- one 16-byte ``struct can_frame`` record per read through
-  :class:`drivers.can_bridge.CanBridgeParser` and the same decoder: what a CAN reader thread
+  :class:`drivers.imu.can_bridge.CanBridgeParser` and the same decoder: what a CAN reader thread
   does after ``recv`` (python-can's own cost not included);
 * ``decode only`` -- the decoder alone on already parsed frames;
-* ``clock fit update`` -- :meth:`drivers.imu_clock.ImuClock.update` alone (updates per second).
+* ``clock fit update`` -- :meth:`drivers.imu.clock.ImuClock.update` alone (updates per second).
 
 Each value is the best of ``repeat`` runs (one thread); the bridge needs 265 * 4.04 = 1071
 frames/s.
@@ -23,10 +23,10 @@ import time
 
 from core.frames import ACC_DTYPE, GYRO_DTYPE, MAG_DTYPE
 from core.ring import Ring
-from drivers import can_bridge as cb
-from drivers.bridge import BridgeParser
-from drivers.imu import ImuDecoder, ImuEncoder, to_bridge_bytes
-from drivers.imu_clock import ImuClock
+from drivers.imu import can_bridge as cb
+from drivers.imu.bridge import BridgeParser
+from drivers.imu.decoder import ImuDecoder, ImuEncoder, to_bridge_bytes
+from drivers.imu.clock import ImuClock
 
 RATE_HZ = 265.0
 READ_SIZE = 4096

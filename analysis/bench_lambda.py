@@ -5,9 +5,9 @@ shared/reference/ambiguity-notes.md: phase 3 mm, code 0.3 m, elevation weighting
 problems per n with satellites at random azimuth / elevation (n + 1 satellites for n DDs;
 a real GPS sky has too few for n = 15, 20), a 0.2 m baseline. Rows:
 
-* ``lambda n=..`` -- :func:`core.ambiguity.lambda_search`, m = 2 (goal: within 1.5x of RTKLIB's
+* ``lambda n=..`` -- :func:`core.gnss.ambiguity.lambda_search`, m = 2 (goal: within 1.5x of RTKLIB's
   C ``lambda()``: 3.2, 12.7, 37.0, 74.6 us for n = 6, 10, 15, 20 on this kind of machine);
-* ``constrained n=..`` -- :func:`core.ambiguity.constrained_search` with length +- 5 cm,
+* ``constrained n=..`` -- :func:`core.gnss.ambiguity.constrained_search` with length +- 5 cm,
   pitch +- 15 deg and yaw +- 30 deg around windows containing the truth, m = 2;
 * ``cssrlib n=..`` -- cssrlib's pure-Python ``mlambda`` on the same problems, and the speed-up.
 
@@ -47,7 +47,7 @@ def best_us(fn, reps: int) -> float:
 
 
 def run(quick: bool = False) -> list[dict]:
-    from core.ambiguity import constrained_search, ils_search, lambda_search, warm_up
+    from core.gnss.ambiguity import constrained_search, ils_search, lambda_search, warm_up
 
     warm_up()
     try:

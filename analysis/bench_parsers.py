@@ -7,9 +7,9 @@ port delivers them; one thread):
   NAV-PVT + NMEA; 1.55 MB, 3400 UBX frames), or the excerpt in tests/data if the shared data
   is not on the machine;
 * ``ubx 1 Hz stream, 12 GPS`` -- what the daemon sees from a u-blox 9 configured by
-  ``drivers.ubx_config``: RAWX with 12 GPS L1 C/A signals, NAV-PVT and the LNAV subframes;
+  ``drivers.gnss.ubx.config``: RAWX with 12 GPS L1 C/A signals, NAV-PVT and the LNAV subframes;
 * ``ashtech 1 Hz stream, 12 GPS`` -- PBN + 12 MCA + 12 SNV per epoch (the AC12 set-up of
-  ``drivers.ashtech.enable_commands``, SNV every second);
+  ``drivers.gnss.ashtech.enable_commands``, SNV every second);
 * ``lnav encode_subframes`` -- one ephemeris to its 3 x 10 words (the simulator's cost).
 
 ``value`` is MB/s of input (frames/s for the UBX/Ashtech rows are in ``frames_per_s``, the
@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 from core.frames import GnssEpoch, GpsEphemeris, ReceiverPosition, SatObservation
-from drivers import ashtech, lnav, ubx
+from drivers.gnss import ashtech, lnav, ubx
 from analysis.shared_data import real_data
 
 REAL_LOG = real_data('ubx_f9p_single_walk_rtklibexplorer', 'gnss_1730.ubx')

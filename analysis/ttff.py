@@ -47,9 +47,9 @@ from pathlib import Path
 import numpy as np
 
 from core.constants import LAMBDA_L1_M
-from core.dd import DdParams
-from core.fixed_baseline import solve_fixed
-from core.float_filter import FloatFilterParams
+from core.gnss.dd import DdParams
+from core.gnss.fixed_baseline import solve_fixed
+from core.gnss.float_filter import FloatFilterParams
 from core.fusion import CONSTRAINT_SETS, AttitudeHint, FixEvent, FusionParams, GnssFixer, GnssFrontEnd
 
 PAPER = {   # Table 2 (static, 900 starts) and Table 3 (dynamic, 400 starts)
@@ -122,7 +122,7 @@ def dataset_dir(d: dict, toml_dir: Path, file: str) -> Path:
 
 def load_dataset(path: Path) -> Experiment:
     """A dataset TOML: RINEX pair + nav + truth + window centres (datasets/README.md)."""
-    from drivers.rinex import read_nav, read_obs
+    from drivers.gnss.rinex import read_nav, read_obs
     from service.config import ConfigError, build
 
     t0 = time.perf_counter()
@@ -519,7 +519,7 @@ def main(args) -> int:
         except ValueError as e:
             print(f"compass ttff: {e}", file=sys.stderr)
             return 2
-    from core.ambiguity import warm_up
+    from core.gnss.ambiguity import warm_up
     warm_up()                        # compile once here, not in every forked worker
     sets = args.constraints or list(CONSTRAINT_SETS)
     starts = list(range(len(exp.epochs)))

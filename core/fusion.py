@@ -5,7 +5,7 @@ Two halves that exchange plain messages, so that the daemon can run them in two 
 ``compass ttff`` can run them in one:
 
 * :class:`GnssEngine` (the fixer side): broadcast ephemerides, pairing of the master (a) and
-  slave (b) epochs, double differences (``core.dd``), and one :class:`GnssFixer`. Input:
+  slave (b) epochs, double differences (``core.gnss.dd``), and one :class:`GnssFixer`. Input:
   ``on_frame(frame, t_rx_ns, hint)``; output: one :class:`FixEvent` per paired epoch.
 * :class:`Fusion` (the attitude side, the pipeline's estimator, ``core.estimator``): the inertial
   filter (``core.attitude``), a short history of its outputs so that a GNSS epoch gets the
@@ -20,7 +20,7 @@ Two halves that exchange plain messages, so that the daemon can run them in two 
 the LAMBDA method is invoked"):
 
 * **searching**: the float filter (eqs. 23, 24 + code) is updated; with at least ``min_dd``
-  double differences the Extended LAMBDA (``core.ambiguity.constrained_search``) runs with the
+  double differences the Extended LAMBDA (``core.gnss.ambiguity.constrained_search``) runs with the
   configured constraint set: the baseline length ``l +- dl`` and yaw/pitch windows centred on the
   inertial estimate (``+- dyaw``, ``+- dpitch``, optionally widened by ``widen_sigma`` times the
   inertial sigma; a window whose inertial angle is unknown or whose sigma exceeds
@@ -29,7 +29,7 @@ the LAMBDA method is invoked"):
   float ambiguities are removed from the filter;
 * **fixed**: the integers are carried across reference changes (``N_iK = N_iM - N_KM``), dropped
   for slipped or lost satellites, and the baseline comes from carrier-phase pseudoranges of the
-  fixed DDs (eqs. 25, 26, ``core.fixed_baseline.solve_fixed``). Integrity every epoch: the
+  fixed DDs (eqs. 25, 26, ``core.gnss.fixed_baseline.solve_fixed``). Integrity every epoch: the
   residual chi-square (one satellite with the largest standardised residual may be dropped as a
   slip), the baseline length, and the yaw/pitch gate against the inertial estimate; a failure
   drops the fix and the search restarts in the same epoch from a new float filter. Satellites
@@ -53,16 +53,16 @@ from typing import Literal
 
 import numpy as np
 
-from core.ambiguity import (AmbiguityInputError, SearchBudgetExhausted, SearchStatus,
+from core.gnss.ambiguity import (AmbiguityInputError, SearchBudgetExhausted, SearchStatus,
                             constrained_search, lambda_search)
 from core.constants import SECONDS_PER_WEEK
-from core.dd import DdBuilder, DdEpoch, DdParams
-from core.fixed_baseline import FixedBaseline, baseline_angles, select_primary, solve_fixed
-from core.float_filter import FloatFilter, FloatFilterParams
+from core.gnss.dd import DdBuilder, DdEpoch, DdParams
+from core.gnss.fixed_baseline import FixedBaseline, baseline_angles, select_primary, solve_fixed
+from core.gnss.float_filter import FloatFilter, FloatFilterParams
 from core.frames import GnssEpoch, GpsEphemeris, KlobucharIono
 from core.geodesy import ecef_to_geodetic
 from core.integrity import accept_fix, check_attitude, check_length, check_residuals
-from core.orbit import EphemerisStore, fit_half_window_s
+from core.gnss.orbit import EphemerisStore, fit_half_window_s
 from core.params import check
 
 __all__ = ["CONSTRAINT_SETS", "FusionParams", "AttitudeHint", "FixEvent", "Windows", "search_windows",

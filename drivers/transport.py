@@ -8,7 +8,7 @@ retried with exponential back-off; the thread never dies of it, and ``state`` te
 ``connecting``, ``open``, ``backoff`` or ``stopped`` it is in. Errors of the recorder, the
 parser, the sink or the optional ``on_open(reader)`` hook (a receiver's configuration routine,
 which may call :meth:`SerialReader.write`) are counted and logged, never fatal, and cost no
-frame. :class:`PortReader` is the part the CAN reader (``drivers.can_bridge``) shares.
+frame. :class:`PortReader` is the part the CAN reader (``drivers.imu.can_bridge``) shares.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ class PortClosed(ConnectionError):
 
 class PortReader(threading.Thread):
     """What every port's reader thread does, whatever the port (serial here, CAN in
-    :class:`drivers.can_bridge.CanReader`): open with exponential back-off, read until the port
+    :class:`drivers.imu.can_bridge.CanReader`): open with exponential back-off, read until the port
     fails or :meth:`stop`, and hand every read to :meth:`_deliver`.
 
     A subclass provides ``_open() -> handle``, ``_read(handle) -> bytes`` (empty on timeout)

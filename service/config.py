@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 from core.params import ParamError, check
-from drivers.imu import AccSettings, GyroSettings, MagSettings
-from drivers.imu_clock import ImuClockParams
+from drivers.imu.decoder import AccSettings, GyroSettings, MagSettings
+from drivers.imu.clock import ImuClockParams
 from service import nmea
 
 
@@ -101,8 +101,8 @@ class ImuConfig:
     can_channel: str = "can0"
     setup: Literal["full", "leveled", "yaw_only"] = "leveled"
     gyro_rate_hz: float = 265.0     # nominal rate; the loop is paced by the samples themselves
-    can_id_prefix: int = 1          # bits 28..24 of the bridge's CAN identifiers (drivers.can_bridge)
-    # device settings and calibration per sensor, clock fit (drivers.imu, drivers.imu_clock)
+    can_id_prefix: int = 1          # bits 28..24 of the bridge's CAN identifiers (drivers.imu.can_bridge)
+    # device settings and calibration per sensor, clock fit (drivers.imu.decoder, drivers.imu.clock)
     gyro: GyroSettings = field(default_factory=GyroSettings)
     acc: AccSettings = field(default_factory=AccSettings)
     mag: MagSettings = field(default_factory=MagSettings)
@@ -179,9 +179,9 @@ class NmeaConfig:
 SECTIONS: dict[str, str] = {
     "attitude": "core.attitude:AttitudeParams",
     "gyro_yaw": "core.estimator:GyroYawParams",
-    "gnss_float": "core.float_filter:FloatFilterParams",
-    "gnss_dd": "core.dd:DdParams",
-    "ambiguity": "core.ambiguity.params:AmbiguityParams",
+    "gnss_float": "core.gnss.float_filter:FloatFilterParams",
+    "gnss_dd": "core.gnss.dd:DdParams",
+    "ambiguity": "core.gnss.ambiguity.params:AmbiguityParams",
     "magcal": "core.magcal:MagCalParams",
     "aiding": "core.aiding_switch:AidingParams",
     "fusion": "core.fusion:FusionParams",

@@ -1,7 +1,7 @@
 """``compass run``: the daemon.
 
 Threads: one :class:`drivers.transport.SerialReader` per configured port (bytes -> recorder,
-parser, sink -> rings; a CAN IMU bridge gets a :class:`drivers.can_bridge.CanReader`) and the
+parser, sink -> rings; a CAN IMU bridge gets a :class:`drivers.imu.can_bridge.CanReader`) and the
 attitude loop, woken by each gyro sample (it waits on the pipeline's event, with a 0.1 s
 timeout only so it can keep up status and watchdog while no samples come). The loop runs
 :meth:`service.pipeline.Pipeline.step`, publishes the attitude payloads and, every ``output.status_period_s``, the status; it pings the systemd watchdog.
@@ -17,7 +17,7 @@ import sys
 import threading
 import time
 
-from drivers.can_bridge import CanReader, bus_factory
+from drivers.imu.can_bridge import CanReader, bus_factory
 from drivers.recording import RecordingWriter
 from drivers.transport import SerialReader
 from service.config import ConfigError, load

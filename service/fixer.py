@@ -135,10 +135,10 @@ def warm_up() -> float:
     """Compile or load every numba kernel the fusion uses and run one fix; returns seconds."""
     import numpy as np
 
-    from core.ambiguity import warm_up as ambiguity_warm_up
+    from core.gnss.ambiguity import warm_up as ambiguity_warm_up
     from core.attitude import AttitudeFilter
     from core.constants import LAMBDA_L1_M
-    from core.dd import DdEpoch, dd_covariance
+    from core.gnss.dd import DdEpoch, dd_covariance
     from core.fusion import AttitudeHint, GnssFixer
 
     t0 = time.perf_counter()

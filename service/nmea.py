@@ -32,7 +32,7 @@ from typing import Any, Callable
 
 import serial
 
-from drivers.nmea_scan import checksum
+from drivers.gnss.nmea_scan import checksum
 
 log = logging.getLogger(__name__)
 

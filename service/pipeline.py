@@ -33,15 +33,15 @@ from typing import Any, Callable
 from core.attitude import AttitudeEstimator
 from core.frames import ACC_DTYPE, GYRO_DTYPE, MAG_DTYPE
 from core.ring import Ring
-from drivers.bridge import BridgeParser
-from drivers.can_bridge import CanBridgeParser
-from drivers.imu import ImuDecoder
+from drivers.imu.bridge import BridgeParser
+from drivers.imu.can_bridge import CanBridgeParser
+from drivers.imu.decoder import ImuDecoder
 
 GNSS_HOLDOFF_NS = 100_000_000      # 0.1 s: GNSS frames wait this long for the gyro stream
 
 # GNSS receiver type -> driver module. A module provides ``parser(receiver_id) -> FrameParser``
 # and may provide ``configure(reader)``, run on the port each time it opens.
-GNSS_DRIVERS = {"ubx": "drivers.ubx", "ashtech": "drivers.ashtech"}
+GNSS_DRIVERS = {"ubx": "drivers.gnss.ubx", "ashtech": "drivers.gnss.ashtech"}
 
 IMU_PORT = "imu"
 

@@ -31,8 +31,8 @@ import numpy as np
 
 from core.constants import G0_MPS2
 from core.params import check
-from drivers import hmc5843
-from drivers.imu import ImuEncoder, to_bridge_bytes
+from drivers.imu import hmc5843
+from drivers.imu.decoder import ImuEncoder, to_bridge_bytes
 from service.config import build
 from sim.source import TRUTH, SimEvent
 

@@ -7,8 +7,8 @@ site and a start time inside that window or names another RINEX navigation file.
 receiver's longitude every satellite in view has its ephemeris: 10-12 above a 10 deg mask at
 its own site (35 N), 7-9 at the scenarios' default 49 N 137 E (docs/simulator.md).
 
-Orbits and clocks come from ``core.orbit`` (IS-GPS-200 user algorithm) and the ephemeris
-choice from ``core.orbit.EphemerisStore.select``: the simulator uses exactly the ephemerides it
+Orbits and clocks come from ``core.gnss.orbit`` (IS-GPS-200 user algorithm) and the ephemeris
+choice from ``core.gnss.orbit.EphemerisStore.select``: the simulator uses exactly the ephemerides it
 broadcasts, so the daemon reconstructs the very orbits the observables were made from.
 
 Visibility: elevation above ``elevation_mask_deg`` and not behind an obstruction. An
@@ -26,9 +26,9 @@ import numpy as np
 
 from core.constants import C_MPS, OMEGA_E_RPS, SECONDS_PER_WEEK
 from core.frames import GpsEphemeris, KlobucharIono
-from core.orbit import EphemerisStore, sagnac_rotate, sat_state
+from core.gnss.orbit import EphemerisStore, sagnac_rotate, sat_state
 from core.params import check
-from drivers.rinex import read_nav
+from drivers.gnss.rinex import read_nav
 
 DEFAULT_NAV = Path(__file__).with_name("data") / "gps_2024_06_24.nav"
 DEG = math.pi / 180.0

@@ -13,9 +13,9 @@ Observables of receiver r for satellite s (signs as core/frames.py, RINEX)::
     D   = -(rho' + c (dt_r' - dt_s')) / lambda + e_dopp                         [Hz]
 
 ``rho`` is the geometric range from the antenna at the true reception time to the satellite at
-transmit time (light time and Earth rotation solved, core.orbit), ``dt_s`` the broadcast
+transmit time (light time and Earth rotation solved, core.gnss.orbit), ``dt_s`` the broadcast
 satellite clock, ``I`` the ionosphere (``iono_scale`` x broadcast Klobuchar), ``T`` the
-Saastamoinen troposphere (both from core.spp, so the daemon's models match up to
+Saastamoinen troposphere (both from core.gnss.spp, so the daemon's models match up to
 ``iono_scale``), ``N`` an integer per satellite, receiver and lock (the receiver sets the phase
 close to the pseudorange at lock, as u-blox does, plus a random integer in
 +-``ambiguity_offset_max_cyc``), ``h`` an unresolved half cycle (optional).
@@ -39,7 +39,7 @@ Errors:
 * sampling instants: each receiver samples when its own clock reads an integer second, i.e. at
   true GPS time T - dt_r (as u-blox and Ashtech receivers without clock steering do), so two
   receivers measure up to ~1 ms apart and the DD carries rho_dot_dd x (t_a - t_b) unless the
-  user aligns them (core.dd does, with Doppler). ``measurement_time_offset_s`` shifts a
+  user aligns them (core.gnss.dd does, with Doppler). ``measurement_time_offset_s`` shifts a
   receiver's sampling instant further (an extra, unreported offset); ``clock.offset_s = 0``
   with ``drift_sps = 0`` and ``h0 = h_2 = 0`` is a receiver steered to GPS time.
 
@@ -59,7 +59,7 @@ from core.constants import C_MPS, LAMBDA_L1_M
 from core.frames import GnssEpoch, ReceiverPosition, SatObservation
 from core.geodesy import enu_rotation, geodetic_to_ecef
 from core.params import check
-from core.spp import klobuchar_delay_m, saastamoinen_delay_m
+from core.gnss.spp import klobuchar_delay_m, saastamoinen_delay_m
 from sim.constellation import Constellation, SatTrack, gps_time_add
 from sim.trajectory import NED_TO_ENU, Trajectory, dcm_bn
 

@@ -6,9 +6,9 @@ A :class:`WorldSource` is a source for the ``compass sim`` runner (``sim/source.
 bytes (device timing + transport latency), ``port`` one of
 
 * ``imu``: the bridge microcontroller. Serial: one event per sample tick with the v1 frames
-  of every chip sampled on that tick (``drivers.imu.ImuEncoder`` -> ``drivers.bridge``); the
+  of every chip sampled on that tick (``drivers.imu.ImuEncoder`` -> ``drivers.imu.bridge``); the
   magnetometer frames on their own ticks. CAN (``imu.transport = "can"``): the same frames as
-  16-byte ``struct can_frame`` records (``drivers.can_bridge``), the form a CAN recording
+  16-byte ``struct can_frame`` records (``drivers.imu.can_bridge``), the form a CAN recording
   stores;
 * ``gnss_a`` / ``gnss_b``: u-blox (RXM-RAWX + NAV-PVT each epoch, RXM-SFRBX subframes 1-3 of each
   tracked satellite as they complete on the air) or Ashtech (PBN + one MCA per satellite each
@@ -24,7 +24,7 @@ u-blox 8, ``[gnss.x] ubx_generation = "8"``, the default, refuses CFG-VALSET wit
 ``$PASHS`` command on an Ashtech port with ``$PASHR,ACK``, a short time after it arrives. A
 u-blox 8 answers an AID-EPH poll (all SVs: one AID-EPH per PRN 1-32; or one SV) from the
 ephemerides of the satellites it tracked at the latest epoch before the poll (the current
-broadcast ones; ``drivers.ubx.aid_eph_from_ephemeris``), the others with the 8-byte empty form.
+broadcast ones; ``drivers.gnss.ubx.aid_eph_from_ephemeris``), the others with the 8-byte empty form.
 """
 
 from __future__ import annotations
@@ -38,13 +38,13 @@ from typing import Iterator
 import numpy as np
 
 from core.wmm import local_field
-from drivers import ashtech, ubx
-from drivers.adis16255 import Diag
-from drivers.bridge import encode_frame
-from drivers.can_bridge import CAN_EFF_FLAG, CAN_EFF_MASK, RECORD, RECORD_LEN, can_id, encode_payload, encode_record
-from drivers.imu import GyroSettings, ImuEncoder, MagSettings
-from drivers.ubx_config import ID_CFG_VALSET
-from drivers.lnav import encode_subframes, ephemeris_from_subframes, subframes_from_ephemeris, transmission_week
+from drivers.gnss import ashtech, ubx
+from drivers.imu.adis16255 import Diag
+from drivers.imu.bridge import encode_frame
+from drivers.imu.can_bridge import CAN_EFF_FLAG, CAN_EFF_MASK, RECORD, RECORD_LEN, can_id, encode_payload, encode_record
+from drivers.imu.decoder import GyroSettings, ImuEncoder, MagSettings
+from drivers.gnss.ubx.config import ID_CFG_VALSET
+from drivers.gnss.lnav import encode_subframes, ephemeris_from_subframes, subframes_from_ephemeris, transmission_week
 from sim import truth as truth_rows
 from sim.constellation import Constellation, gps_time_add
 from sim.gnss import GnssSimulator, stream

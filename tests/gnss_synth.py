@@ -1,5 +1,5 @@
 """Test helpers. ``pair``: error-free (or seeded-noise) GNSS epochs of two receivers, built from broadcast
-ephemerides by solving the light-time equation directly (independent of core.dd / core.spp).
+ephemerides by solving the light-time equation directly (independent of core.gnss.dd / core.gnss.spp).
 
 Receiver X at ECEF p_X with clock offset dt_X: its time tag is tau = T_X + dt_X, T_X the true GPS
 receive time. Both receivers get the same tag, so with dt_a != dt_b they sample different true
@@ -13,10 +13,10 @@ import math
 import numpy as np
 
 from core.constants import C_MPS, LAMBDA_L1_M
-from core.dd import DdEpoch, dd_covariance
+from core.gnss.dd import DdEpoch, dd_covariance
 from core.frames import GnssEpoch, SatObservation
 from core.geodesy import ecef_to_geodetic, enu_rotation, geodetic_to_ecef
-from core.orbit import sagnac_rotate, sat_state
+from core.gnss.orbit import sagnac_rotate, sat_state
 
 SITE_LLH = (math.radians(35.1347), math.radians(136.9776), 105.0)
 

@@ -5,7 +5,7 @@ import math
 import pytest
 from hypothesis import given, strategies as st
 
-from drivers import adis16255 as a
+from drivers.imu import adis16255 as a
 
 
 # ---- GYRO_OUT -----------------------------------------------------------------------------

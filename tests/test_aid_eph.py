@@ -4,7 +4,7 @@ daemon's saved state.
 * decode against a hand-built message: the fields are placed at IS-GPS-200's absolute bit
   positions of subframes 1-3 (Tables 20-I..20-III, 300-bit subframes with parity bits
   numbered), the parity bits dropped, and the SI values computed here from the integers and
-  the scale factors -- not with drivers.lnav's word/bit helpers;
+  the scale factors -- not with drivers.gnss.lnav's word/bit helpers;
 * against the LNAV decoder: the same ephemeris broadcast as SFRBX subframes and answered as
   AID-EPH decodes to the same GpsEphemeris, and AID-EPH's data words are the broadcast words'
   24 data bits (pyubx2 1.4.0 is the independent reader of the frame);
@@ -21,8 +21,8 @@ import pytest
 from pyubx2 import UBXReader
 
 from core.frames import GpsEphemeris
-from drivers import ubx
-from drivers.lnav import LnavAssembler, encode_subframes
+from drivers.gnss import ubx
+from drivers.gnss.lnav import LnavAssembler, encode_subframes
 
 PI_GPS = 3.1415926535898          # IS-GPS-200 20.3.3.4.3.1
 
@@ -174,8 +174,8 @@ class _FakeUblox:
 
 @pytest.mark.parametrize("generation, polled", [("8", True), ("9", False)])
 def test_configuration_polls_aid_eph_on_u_blox_8_only(generation, polled):
-    from drivers.gnss import ReplyQueue
-    from drivers.ubx_config import run_configuration
+    from drivers.gnss.replies import ReplyQueue
+    from drivers.gnss.ubx.config import run_configuration
     fake = _FakeUblox(generation)
     fake.parser.replies = ReplyQueue()
     st = run_configuration(fake.write, fake.parser.replies, timeout_s=0.5)

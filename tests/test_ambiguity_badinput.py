@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from core.ambiguity import (AmbiguityInputError, SearchStatus, constrained_search, ils_search,
+from core.gnss.ambiguity import (AmbiguityInputError, SearchStatus, constrained_search, ils_search,
                             lambda_search, ratio_test)
 
 Q3 = np.array([[6.290, 5.978, 0.544], [5.978, 6.292, 2.340], [0.544, 2.340, 6.288]])

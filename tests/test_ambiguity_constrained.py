@@ -1,4 +1,4 @@
-"""Extended LAMBDA (core.ambiguity.constrained_search) against brute force and the truth.
+"""Extended LAMBDA (core.gnss.ambiguity.constrained_search) against brute force and the truth.
 
 Independent references: brute-force enumeration of every integer vector in a box that
 provably contains the answer, filtered by the length / pitch / yaw windows computed here with
@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from analysis.ambiguity_problems import baseline_enu, random_sky, single_epoch_problem, site_skies
-from core.ambiguity import SearchStatus, constrained_search, ils_search
+from core.gnss.ambiguity import SearchStatus, constrained_search, ils_search
 
 DEG = math.pi / 180.0
 

@@ -1,4 +1,4 @@
-"""LAMBDA (core.ambiguity.lambda_search) against published vectors and independent code.
+"""LAMBDA (core.gnss.ambiguity.lambda_search) against published vectors and independent code.
 
 References:
 * RTKLIB 2.4.x test/utest/t_lambda.c (github.com/tomojitakasu/RTKLIB): utest1 (n = 6) and
@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from analysis.ambiguity_problems import baseline_enu, random_sky, single_epoch_problem
-from core.ambiguity import SearchBudgetExhausted, ils_search, lambda_search, ratio_test
+from core.gnss.ambiguity import SearchBudgetExhausted, ils_search, lambda_search, ratio_test
 
 cssrlib_mlambda = pytest.importorskip("cssrlib.mlambda").mlambda
 

@@ -13,10 +13,10 @@ from hypothesis import given, settings, strategies as st
 
 from core.constants import C_MPS
 from core.frames import GnssEpoch, GpsEphemeris, ReceiverPosition, SatObservation
-from drivers import ashtech as A
-from drivers import lnav
+from drivers.gnss import ashtech as A
+from drivers.gnss import lnav
 from drivers.parser import REQUIRED_COUNTERS, FrameParser
-from drivers.ubx import decode_sfrbx
+from drivers.gnss.ubx import decode_sfrbx
 
 WEEK = 2381
 SFRBX = Path(__file__).parent / "data" / "ubx_f9p_walk" / "gnss_1730_gps_l1_sfrbx.ubx"
@@ -127,7 +127,7 @@ def test_snv_and_pbn_byte_round_trip():
 
 def test_snv_ephemeris_gives_the_same_orbit_as_the_lnav_one():
     """A real LNAV ephemeris through SNV (float32 fields) and back: same satellite within 1 mm."""
-    from core.orbit import sat_state
+    from core.gnss.orbit import sat_state
 
     for prn in (10, 23, 27, 32):
         eph = real_ephemeris(prn)
@@ -305,7 +305,7 @@ class FakeAshtech:
 
 
 def test_configuration_sends_the_commands_and_waits_for_each_ack():
-    from drivers.gnss import ReplyQueue
+    from drivers.gnss.replies import ReplyQueue
     fake = FakeAshtech()
     fake.parser.replies = ReplyQueue()
     st = A.run_configuration(fake.write, fake.parser.replies, timeout_s=0.5)
@@ -320,7 +320,7 @@ def test_configuration_sends_the_commands_and_waits_for_each_ack():
 
 
 def test_configuration_reports_a_refused_command():
-    from drivers.gnss import ReplyQueue
+    from drivers.gnss.replies import ReplyQueue
     fake = FakeAshtech(refuse="SNV")
     fake.parser.replies = ReplyQueue()
     st = A.run_configuration(fake.write, fake.parser.replies, timeout_s=0.5)

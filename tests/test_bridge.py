@@ -5,8 +5,8 @@ import struct
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from drivers import bridge
-from drivers.bridge import BridgeFrame, BridgeParser, encode_frame, crc16_ccitt_false
+from drivers.imu import bridge
+from drivers.imu.bridge import BridgeFrame, BridgeParser, encode_frame, crc16_ccitt_false
 from drivers.parser import REQUIRED_COUNTERS, FrameParser
 
 

@@ -13,9 +13,9 @@ from hypothesis import given, settings, strategies as st
 
 from core.frames import ACC_DTYPE, GYRO_DTYPE, MAG_DTYPE
 from core.ring import Ring
-from drivers import can_bridge as cb
-from drivers.bridge import BridgeFrame, BridgeParser
-from drivers.imu import ImuDecoder, ImuEncoder, to_bridge_bytes
+from drivers.imu import can_bridge as cb
+from drivers.imu.bridge import BridgeFrame, BridgeParser
+from drivers.imu.decoder import ImuDecoder, ImuEncoder, to_bridge_bytes
 
 PERIOD_US = 1e6 / 265
 

@@ -1,4 +1,4 @@
-"""core.dd on synthetic epoch pairs with a known baseline, clocks and integer ambiguities
+"""core.gnss.dd on synthetic epoch pairs with a known baseline, clocks and integer ambiguities
 (tests/gnss_synth.py solves the light-time equation independently), plus slip, mask,
 reference and pairing logic."""
 
@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from core.constants import LAMBDA_L1_M
-from core.dd import DdBuilder, DdParams, SlipDetector, dd_covariance, pair_epochs
-from core.orbit import EphemerisStore
+from core.gnss.dd import DdBuilder, DdParams, SlipDetector, dd_covariance, pair_epochs
+from core.gnss.orbit import EphemerisStore
 from core.params import ParamError
-from drivers.rinex import read_nav
+from drivers.gnss.rinex import read_nav
 from gnss_synth import pair, visible, SITE_LLH
 from core.geodesy import geodetic_to_ecef
 from analysis.shared_data import real_data

@@ -1,4 +1,4 @@
-"""core.fixed_baseline: exact recovery, covariance and angle sigmas against Monte Carlo, and
+"""core.gnss.fixed_baseline: exact recovery, covariance and angle sigmas against Monte Carlo, and
 the primary-triple selection against a brute-force DOP computed independently."""
 
 from itertools import combinations
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from core.fixed_baseline import baseline_angles, select_primary, solve_fixed
+from core.gnss.fixed_baseline import baseline_angles, select_primary, solve_fixed
 from gnss_synth import make_dd, true_dd_amb
 
 PRNS = [3, 6, 9, 12, 14, 19, 22, 25]

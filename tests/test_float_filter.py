@@ -1,4 +1,4 @@
-"""core.float_filter on simulated DD epochs with exactly known statistics: NIS and NEES
+"""core.gnss.float_filter on simulated DD epochs with exactly known statistics: NIS and NEES
 consistency (chi-square), reference change as a pure re-parameterisation, rising/setting/slip
 bookkeeping, and the integer hooks."""
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from core.float_filter import FloatFilter, FloatFilterParams
+from core.gnss.float_filter import FloatFilter, FloatFilterParams
 from core.params import ParamError
 from gnss_synth import make_dd, true_dd_amb
 

@@ -16,7 +16,7 @@ import tty
 from pathlib import Path
 
 from core.frames import GnssEpoch, GpsEphemeris, ReceiverPosition, SatObservation
-from drivers import ashtech, lnav, ubx
+from drivers.gnss import ashtech, lnav, ubx
 from procs import Subscription, sigterm
 
 WEEK, T0 = 2381, 408600.0

@@ -18,8 +18,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from core.frames import GnssEpoch, GpsEphemeris, ReceiverPosition, SatObservation
-from drivers import ashtech as A
-from drivers import lnav, ubx
+from drivers.gnss import ashtech as A
+from drivers.gnss import lnav, ubx
 
 WEEK = 2381
 T0 = 408600.0

@@ -5,7 +5,7 @@ import math
 import pytest
 from hypothesis import given, strategies as st
 
-from drivers import hmc5843 as h
+from drivers.imu import hmc5843 as h
 
 
 @pytest.mark.parametrize("word, field_ut, overflow, saturated", [

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from core.params import ParamError
-from drivers.imu_clock import ImuClock, ImuClockParams, SeqTracker, lower_envelope
+from drivers.imu.clock import ImuClock, ImuClockParams, SeqTracker, lower_envelope
 
 RATE_HZ = 265.0
 T0_NS = 10**15

@@ -12,9 +12,9 @@ from core.frames import (ACC_DTYPE, FLAG_ALARM, FLAG_GAP, FLAG_OVERFLOW, FLAG_SA
                          GYRO_DTYPE, MAG_DTYPE)
 from core.params import ParamError
 from core.ring import Ring
-from drivers import adis16255
-from drivers.bridge import BridgeFrame, BridgeParser
-from drivers.imu import (AccCalibration, AccSettings, GyroCalibration, GyroSettings, ImuDecoder,
+from drivers.imu import adis16255
+from drivers.imu.bridge import BridgeFrame, BridgeParser
+from drivers.imu.decoder import (AccCalibration, AccSettings, GyroCalibration, GyroSettings, ImuDecoder,
                          ImuEncoder, MagCalibration, MagSettings, SETUPS, axis_map_matrix,
                          to_bridge_bytes)
 

@@ -33,10 +33,10 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from core.frames import ACC_DTYPE, FLAG_ALARM, FLAG_GAP, FLAG_OVERFLOW, FLAG_SATURATED, GYRO_DTYPE, MAG_DTYPE
 from core.ring import Ring
-from drivers import bridge
-from drivers import can_bridge as cb
-from drivers.bridge import BridgeFrame, BridgeParser, encode_frame
-from drivers.imu import ImuDecoder, ImuEncoder
+from drivers.imu import bridge
+from drivers.imu import can_bridge as cb
+from drivers.imu.bridge import BridgeFrame, BridgeParser, encode_frame
+from drivers.imu.decoder import ImuDecoder, ImuEncoder
 
 KNOWN = (0x10, 0x11, 0x12, 0x20, 0x30)
 WORDS = {0x10: (1, 3), 0x11: (1, 3), 0x12: (1, 3), 0x20: (3, 4), 0x30: (3, 4)}
@@ -50,7 +50,7 @@ GYRO_MAX = 8192 * 0.07326 * math.pi / 180 + 1e-9
 # ---- an independent classification of what the decoder must reject --------------------------
 
 def expected_rejections(frames) -> dict:
-    """Per reason, from the spec (drivers.imu, drivers.imu_clock.SeqTracker docstrings)."""
+    """Per reason, from the spec (drivers.imu.decoder, drivers.imu.clock.SeqTracker docstrings)."""
     out = {"rejected_unknown_sensor": 0, "rejected_bad_length": 0, "rejected_stale": 0}
     last: dict[int, int] = {}
     for f in frames:

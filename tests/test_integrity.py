@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from core.fixed_baseline import solve_fixed
+from core.gnss.fixed_baseline import solve_fixed
 from core.integrity import accept_fix, check_attitude, check_length, check_residuals, chi2_cdf, chi2_quantile
 from gnss_synth import make_dd, true_dd_amb
 

@@ -13,8 +13,8 @@ from hypothesis import given, settings, strategies as st
 
 from core.constants import C_MPS, PI_GPS
 from core.frames import GnssEpoch, GpsEphemeris, ReceiverPosition
-from drivers import lnav
-from drivers.ubx import UbxParser, decode_sfrbx
+from drivers.gnss import lnav
+from drivers.gnss.ubx import UbxParser, decode_sfrbx
 
 DATA = Path(__file__).parent / "data" / "ubx_f9p_walk"
 RX_WEEK = 2381
@@ -112,11 +112,11 @@ def test_real_ephemerides_match_cssrlib_field_by_field():
 
 
 def test_real_ephemerides_orbit_against_cssrlib_orbit():
-    """Our decoding + core.orbit versus cssrlib's decoding + cssrlib's orbit, same instants."""
+    """Our decoding + core.gnss.orbit versus cssrlib's decoding + cssrlib's orbit, same instants."""
     from cssrlib.ephemeris import eph2pos
     from cssrlib.gnss import gpst2time, prn2sat, uGNSS
     from cssrlib.rawnav import RawNav
-    from core.orbit import sat_state
+    from core.gnss.orbit import sat_state
 
     ours = real_ephemerides()
     nav = RawNav()
@@ -139,7 +139,7 @@ def test_real_ephemerides_explain_the_real_pseudoranges():
     """Satellite positions and clocks from the decoded ephemerides versus the receiver's own
     pseudoranges and NAV-PVT position: after the common receiver clock, what is left is the
     unmodelled atmosphere and multipath (a few metres), not decoding errors (km)."""
-    from core.orbit import range_sagnac, sat_state_at_transmit
+    from core.gnss.orbit import range_sagnac, sat_state_at_transmit
 
     ephs = real_ephemerides()
     frames = UbxParser().feed((DATA / "gnss_1730_head.ubx").read_bytes())

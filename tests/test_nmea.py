@@ -20,14 +20,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pynmeagps import VALCKSUM, NMEAReader
 
-from drivers import nmea_scan
+from drivers.gnss import nmea_scan
 from service import nmea
 from service.config import ConfigError, NmeaConfig, build, from_dict
 
 REPO = Path(__file__).resolve().parent.parent
 
 # Sentences as published, with their checksums, from independent sources (real device output
-# where there is one). Each also passes drivers.nmea_scan.match, written independently.
+# where there is one). Each also passes drivers.gnss.nmea_scan.match, written independently.
 PUBLISHED = [
     # Hemisphere VS100 (a Vector GNSS compass) on R/V Sally Ride, NOAA PSL raw log
     # https://downloads.psl.noaa.gov/psd3/cruises/PISTON_2019/Sally_Ride/flux/Raw/19259/gps01925920_raw.txt

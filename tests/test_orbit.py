@@ -1,4 +1,4 @@
-"""core.orbit against an independent implementation (cssrlib, RTKLIB-derived), numerical
+"""core.gnss.orbit against an independent implementation (cssrlib, RTKLIB-derived), numerical
 differentiation, a second Sagnac/relativity formula and ephemeris hand-over consistency."""
 
 import dataclasses
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from core.constants import C_MPS, OMEGA_E_RPS
-from core.orbit import (EphemerisStore, range_sagnac, sagnac_rotate, sat_state,
+from core.gnss.orbit import (EphemerisStore, range_sagnac, sagnac_rotate, sat_state,
                         sat_state_at_transmit)
-from drivers.rinex import read_nav
+from drivers.gnss.rinex import read_nav
 from analysis.shared_data import real_data
 
 SEPT = str(real_data('septentrio_2rx_1m_static_matrtklib')) + '/'

@@ -9,7 +9,7 @@ import pytest
 
 from core.estimator import GyroYawIntegrator, GyroYawParams
 from core.frames import GYRO_DTYPE
-from drivers.bridge import BridgeParser
+from drivers.imu.bridge import BridgeParser
 from drivers.recording import RecordingReader
 from service.config import from_dict
 from service.pipeline import GNSS_HOLDOFF_NS, Pipeline

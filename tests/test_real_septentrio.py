@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from core.constants import LAMBDA_L1_M
-from core.dd import DdBuilder, DdParams, pair_epochs
-from core.fixed_baseline import select_primary, solve_fixed
-from core.float_filter import FloatFilter, FloatFilterParams
-from drivers.rinex import read_nav, read_obs
+from core.gnss.dd import DdBuilder, DdParams, pair_epochs
+from core.gnss.fixed_baseline import select_primary, solve_fixed
+from core.gnss.float_filter import FloatFilter, FloatFilterParams
+from drivers.gnss.rinex import read_nav, read_obs
 from gnss_afm import afm_ambiguities
 from analysis.shared_data import real_data
 

@@ -1,4 +1,4 @@
-"""drivers.rinex: real Septentrio files against georinex / cssrlib (independent parsers),
+"""drivers.gnss.rinex: real Septentrio files against georinex / cssrlib (independent parsers),
 RINEX 2 versions of the same records, LLI mapping, event records and corrupted input."""
 
 import math
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from drivers.rinex import RinexError, gps_time_from_calendar, read_nav, read_obs, ura_index_from_m
+from drivers.gnss.rinex import RinexError, gps_time_from_calendar, read_nav, read_obs, ura_index_from_m
 from analysis.shared_data import real_data
 
 SEPT = str(real_data('septentrio_2rx_1m_static_matrtklib')) + '/'

@@ -3,7 +3,7 @@
 import pytest
 from hypothesis import given, strategies as st
 
-from drivers import sca3000 as s
+from drivers.imu import sca3000 as s
 
 G = 9.80665
 LSB = 0.75e-3 * G          # 0.00735498750 m/s^2 per LSB

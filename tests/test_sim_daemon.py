@@ -115,8 +115,8 @@ def test_daemon_on_simulated_ptys_60_s(tmp_path, free_port, write_config, compas
 def test_can_frames_on_a_python_can_bus():
     # the CAN bridge stream put on an in-process virtual bus arrives as the parser expects
     import can
-    from drivers.can_bridge import CanBridgeParser
-    from drivers.imu import ImuDecoder
+    from drivers.imu.can_bridge import CanBridgeParser
+    from drivers.imu.decoder import ImuDecoder
     from sim.world import send_can_records
 
     sc = load_scenario({"scenario": {"duration_s": 3.0}, "imu": {"transport": "can"}})

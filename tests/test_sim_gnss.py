@@ -1,6 +1,6 @@
 """Simulated GPS observables: double differences against the truth baseline are integers plus
-noise (checked with the project's own DD builder and fixed solution, core.dd and
-core.fixed_baseline, not with the simulator's geometry), noise and multipath have their
+noise (checked with the project's own DD builder and fixed solution, core.gnss.dd and
+core.gnss.fixed_baseline, not with the simulator's geometry), noise and multipath have their
 configured statistics, the fixed static solution reproduces the paper's Table 4, and scripted
 events (slips, signal loss, outages, half cycles, sampling offsets) do what they say."""
 
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from core.constants import LAMBDA_L1_M
-from core.dd import DdBuilder, DdParams
-from core.fixed_baseline import solve_fixed
+from core.gnss.dd import DdBuilder, DdParams
+from core.gnss.fixed_baseline import solve_fixed
 from sim.scenario import load_scenario
 from sim.world import _Generator
 

@@ -12,8 +12,8 @@ import pytest
 
 from core.constants import OMEGA_E_RPS
 from core.wmm import local_field
-from drivers.adis16255 import ND_BIT
-from drivers.bridge import BridgeParser, GYRO_SENSORS
+from drivers.imu.adis16255 import ND_BIT
+from drivers.imu.bridge import BridgeParser, GYRO_SENSORS
 from sim.gnss import stream
 from sim.scenario import load_scenario
 from sim.sensors import (GM_ADEV_PEAK, ErrorChain, GyroParams, MagParams, allan_deviation,
@@ -120,7 +120,7 @@ def test_chip_internal_rate_repeats_samples():
 
 def test_gyro_over_range_raises_the_alarm_bits():
     # a 400 deg/s turn on a +-320 deg/s gyro: GYRO_OUT clips, EA is set, DIAG_STAT says over-range
-    from drivers.adis16255 import EA_BIT, Diag, decode_gyro_out
+    from drivers.imu.adis16255 import EA_BIT, Diag, decode_gyro_out
     sc = load_scenario({"scenario": {"duration_s": 3.0}, "trajectory": {"kind": "script", "moves": [
         {"t_s": 0.5, "duration_s": 1.0, "axis": "yaw", "delta_deg": 200.0}]}})
     gen = _Generator(sc, None, 0)

@@ -1,5 +1,5 @@
 """The truth file of a `compass sim --record` run describes that recording: decoding the
-recorded receiver streams with the drivers and differencing them with core.dd gives back the
+recorded receiver streams with the drivers and differencing them with core.gnss.dd gives back the
 truth file's integers, outages and slips, on the truth file's time axis."""
 
 from __future__ import annotations
@@ -8,11 +8,11 @@ import argparse
 
 import numpy as np
 
-from core.dd import DdBuilder, DdParams, pair_epochs
+from core.gnss.dd import DdBuilder, DdParams, pair_epochs
 from core.frames import GnssEpoch, GpsEphemeris
-from core.orbit import EphemerisStore
+from core.gnss.orbit import EphemerisStore
 from drivers.recording import RecordingReader
-from drivers.ubx import UbxParser
+from drivers.gnss.ubx import UbxParser
 from procs import write_scenario
 from sim import cli
 from sim.truth import FORMAT, read_truth

@@ -1,4 +1,4 @@
-"""core.spp: real Septentrio base against its published position, atmosphere models against
+"""core.gnss.spp: real Septentrio base against its published position, atmosphere models against
 cssrlib (RTKLIB-derived, independent), and a synthetic epoch with known answer."""
 
 import dataclasses
@@ -10,10 +10,10 @@ import pytest
 from core.constants import C_MPS
 from core.frames import GnssEpoch, KlobucharIono, SatObservation
 from core.geodesy import ecef_to_enu, geodetic_to_ecef
-from core.orbit import EphemerisStore
-from core.spp import (SppParams, klobuchar_delay_m, receiver_clock, saastamoinen_delay_m, spp)
+from core.gnss.orbit import EphemerisStore
+from core.gnss.spp import (SppParams, klobuchar_delay_m, receiver_clock, saastamoinen_delay_m, spp)
 from core.params import ParamError
-from drivers.rinex import read_nav, read_obs
+from drivers.gnss.rinex import read_nav, read_obs
 from gnss_synth import obs_at
 from analysis.shared_data import real_data
 
@@ -126,14 +126,14 @@ UBX_LOG = str(real_data('ubx_f9p_single_walk_rtklibexplorer', 'gnss_1730.ubx'))
 
 
 def test_ublox_walk_agrees_with_nav_pvt():
-    """SPP of the u-blox walk log (drivers.ubx frames) against the receiver's own NAV-PVT.
+    """SPP of the u-blox walk log (drivers.gnss.ubx frames) against the receiver's own NAV-PVT.
 
     Only 4 GPS satellites (10, 23, 27, 32) have a complete LNAV ephemeris in the 134 s log and
     the log carries no Klobuchar page, so the solution is exactly determined (no redundancy, no
     ionosphere): NAV-PVT (RTK-fixed per gnss_1730_sf.pos) is met to 10-14 m, not 10 m
     (docs/gnss-core.md). The bound here is what 4 satellites without ionosphere allow."""
     from core.frames import GpsEphemeris, ReceiverPosition
-    from drivers.ubx import UbxParser
+    from drivers.gnss.ubx import UbxParser
     parser = UbxParser("a")
     data = open(UBX_LOG, "rb").read()
     frames = []

@@ -9,7 +9,7 @@ import tty
 
 import pytest
 
-from drivers.bridge import BridgeParser, encode_frame
+from drivers.imu.bridge import BridgeParser, encode_frame
 from drivers.recording import RecordingReader, RecordingWriter
 from drivers.transport import PortClosed, SerialReader
 

@@ -14,7 +14,7 @@ from pyubx2 import GET, UBXMessage, UBXReader
 
 from core.frames import GnssEpoch, GpsEphemeris, ReceiverPosition, SatObservation
 from core.geodesy import ecef_to_geodetic
-from drivers import ubx
+from drivers.gnss import ubx
 from drivers.parser import REQUIRED_COUNTERS, FrameParser
 from analysis.shared_data import real_data
 
@@ -310,7 +310,7 @@ class FakeUblox:
 
 def _direct(fake):
     """write() that feeds the fake receiver and a parser whose replies go to the queue."""
-    from drivers.gnss import ReplyQueue
+    from drivers.gnss.replies import ReplyQueue
     replies = ReplyQueue()
     p = ubx.UbxParser()
     p.replies = replies
@@ -318,7 +318,7 @@ def _direct(fake):
 
 
 def test_configuration_u_blox_9_valset_keys():
-    from drivers.ubx_config import run_configuration
+    from drivers.gnss.ubx.config import run_configuration
     fake = FakeUblox(9)
     write, replies = _direct(fake)
     st = run_configuration(write, replies, timeout_s=0.5)
@@ -337,7 +337,7 @@ def test_configuration_u_blox_9_valset_keys():
 
 
 def test_configuration_falls_back_to_u_blox_8():
-    from drivers.ubx_config import run_configuration
+    from drivers.gnss.ubx.config import run_configuration
     fake = FakeUblox(8)
     write, replies = _direct(fake)
     st = run_configuration(write, replies, timeout_s=0.5)
@@ -353,7 +353,7 @@ def test_configuration_falls_back_to_u_blox_8():
 
 
 def test_configuration_retries_then_reports_timeouts():
-    from drivers.ubx_config import run_configuration
+    from drivers.gnss.ubx.config import run_configuration
     fake = FakeUblox(9, silent=1)
     write, replies = _direct(fake)
     st = run_configuration(write, replies, timeout_s=0.05, retries=2)

@@ -13,8 +13,8 @@ import numpy as np
 
 
 def warm_up() -> float:
-    from core.ambiguity.constrained import constrained_search
-    from core.ambiguity.lambda_ils import lambda_search
+    from core.gnss.ambiguity.constrained import constrained_search
+    from core.gnss.ambiguity.lambda_ils import lambda_search
 
     t0 = time.perf_counter()
     Q = np.array([[6.290, 5.978, 0.544], [5.978, 6.292, 2.340], [0.544, 2.340, 6.288]])

@@ -6,11 +6,11 @@
 * :func:`warm_up` -- compile and run every kernel on tiny problems (call before "ready").
 """
 
-from core.ambiguity.constrained import ConstrainedResult, SearchStatus, constrained_search
-from core.ambiguity.params import AmbiguityParams
-from core.ambiguity.lambda_ils import (AmbiguityInputError, IlsResult, SearchBudgetExhausted,
+from core.gnss.ambiguity.constrained import ConstrainedResult, SearchStatus, constrained_search
+from core.gnss.ambiguity.params import AmbiguityParams
+from core.gnss.ambiguity.lambda_ils import (AmbiguityInputError, IlsResult, SearchBudgetExhausted,
                                        ils_search, lambda_search, ratio_test)
-from core.ambiguity.warmup import warm_up
+from core.gnss.ambiguity.warmup import warm_up
 
 __all__ = [
     "AmbiguityInputError",

@@ -396,7 +396,7 @@ def encode_subframes(eph: GpsEphemeris, tow_s: float) -> list[list[int]]:
 
 
 def data_words(eph: GpsEphemeris, tow_count: int = 0) -> tuple[int, list[list[int]]]:
-    """The parity-free form of subframes 1-3 (u-blox AID-EPH, :mod:`drivers.ubx`): the 24 data
+    """The parity-free form of subframes 1-3 (u-blox AID-EPH, :mod:`drivers.gnss.ubx`): the 24 data
     bits of the HOW of subframe 1 (TOW count ``tow_count``) and of words 3..10 of each subframe.
 
     The week in subframe 1 is the toe week (AID-EPH: "already modified to match the TOE").

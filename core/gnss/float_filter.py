@@ -2,7 +2,7 @@
 
 State ``x = (r_e, r_n, r_u, N_1M, ..., N_nM)``: the baseline from antenna a to b in ENU metres
 and the float DD ambiguities in cycles, one per non-reference satellite of the current
-:class:`core.dd.DdEpoch`, in the order of ``dd.prns``.
+:class:`core.gnss.dd.DdEpoch`, in the order of ``dd.prns``.
 
 * System model, eq. (23): identity; random-walk noise on r only, with per-axis sigma
   ``min(motion_lengths_per_s * dt, 2) * baseline_length_m`` (a rotation moves r by at most 2 l).
@@ -16,7 +16,7 @@ and the float DD ambiguities in cycles, one per non-reference satellite of the c
   to state and covariance as one linear map T (``x' = T x``, ``P' = T P T^T``); if K had no state,
   all ambiguities restart.
 
-Interface for the ambiguity search (core.ambiguity): after :meth:`update`, :attr:`prns`,
+Interface for the ambiguity search (core.gnss.ambiguity): after :meth:`update`, :attr:`prns`,
 :attr:`ambiguities_cyc` (a_hat), :attr:`cov_aa` (Q_aa), :attr:`cov_ra` (Q_ra, 3 x n),
 :attr:`baseline_enu_m`, :attr:`cov_rr`; :meth:`conditional_baseline(n_int)` gives the baseline
 conditioned on integer ambiguities; :meth:`hold(n_int)` constrains the ambiguities to accepted
@@ -149,7 +149,7 @@ class FloatFilter:
             self.P[3:, 3:] += np.eye(len(self._prns)) * p.sigma_ambiguity_rw_cyc ** 2 * dt
 
     def update(self, dd) -> float:
-        """Process one :class:`core.dd.DdEpoch`; returns the NIS of this update."""
+        """Process one :class:`core.gnss.dd.DdEpoch`; returns the NIS of this update."""
         p = self.params
         t = dd.week * 604800.0 + dd.t_gps_s
         if self.t_s is not None and (t - self.t_s > p.max_dt_s or t <= self.t_s):

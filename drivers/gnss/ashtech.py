@@ -16,7 +16,7 @@ example the 52-byte MCA that GNSSTk's decoder expects) is not parsed: it is coun
 the CR LF that precedes the next ``$``), or as ``ascii_format`` when the receiver sends the
 ASCII form; a message cut short by the next one is counted as ``truncated``;
 :attr:`AshtechParser.last_rejection` says it in words. Text sentences are
-recognised (:mod:`drivers.nmea_scan`): ``$PASHR,ACK`` / ``$PASHR,NAK`` become
+recognised (:mod:`drivers.gnss.nmea_scan`): ``$PASHR,ACK`` / ``$PASHR,NAK`` become
 :class:`AshtechReply` frames (given to the reply queue of a running configuration,
 :func:`run_configuration`, instead), other sentences are counted. After any
 rejection the scan resumes one byte after the rejected ``$``, so no good message is lost.
@@ -57,9 +57,9 @@ from typing import Any, Callable
 
 from core.constants import C_MPS, PI_GPS, SECONDS_PER_WEEK
 from core.frames import GnssEpoch, GpsEphemeris, ReceiverPosition, SatObservation
-from drivers import nmea_scan
-from drivers.gnss import CONFIG_COUNTERS, ReplyQueue, send_with_reply, start_configuration
-from drivers.lnav import resolve_week, toe_week, transmission_week
+from drivers.gnss import nmea_scan
+from drivers.gnss.replies import CONFIG_COUNTERS, ReplyQueue, send_with_reply, start_configuration
+from drivers.gnss.lnav import resolve_week, toe_week, transmission_week
 from drivers.parser import SkipCounter
 
 HEADER = b"$PASHR,"
@@ -567,7 +567,7 @@ def _reply_verdict(reply: Any) -> bool | None:
 def run_configuration(write: Callable[[bytes], Any], replies: ReplyQueue, *, port: str = "A",
               period_s: int = 1, timeout_s: float = 1.0, retries: int = 2,
               clock: Callable[[], float] = time.monotonic) -> dict:
-    """Send :func:`enable_commands`, each waiting for ``$PASHR,ACK``; status dict as ``drivers.gnss``."""
+    """Send :func:`enable_commands`, each waiting for ``$PASHR,ACK``; status dict as ``drivers.gnss.replies``."""
     steps: list[dict] = []
     for cmd in enable_commands(port, period_s):
         name = cmd.split(b"*")[0].decode()
@@ -579,7 +579,7 @@ def run_configuration(write: Callable[[bytes], Any], replies: ReplyQueue, *, por
     return {"state": "ok", "steps": steps, "error": ""}
 
 
-# ---- the daemon's driver hooks (drivers.gnss, service.pipeline.GNSS_DRIVERS) ---------------
+# ---- the daemon's driver hooks (drivers.gnss.replies, service.pipeline.GNSS_DRIVERS) ---------------
 
 def parser(receiver_id: str) -> AshtechParser:
     return AshtechParser(receiver_id)

@@ -40,9 +40,9 @@ import numpy as np
 from core.constants import C_MPS, LAMBDA_L1_M
 from core.frames import GnssEpoch, SatObservation
 from core.geodesy import enu_rotation
-from core.orbit import EphemerisStore
+from core.gnss.orbit import EphemerisStore
 from core.params import check
-from core.spp import SppParams, SppSolution, receiver_clock, spp
+from core.gnss.spp import SppParams, SppSolution, receiver_clock, spp
 
 __all__ = ["DdParams", "DdEpoch", "DdBuilder", "SlipDetector", "pair_epochs", "dd_covariance"]
 

@@ -69,9 +69,9 @@ from enum import IntEnum
 
 import numpy as np
 
-from core.ambiguity import _kernels as K
-from core.ambiguity import _kernels_constrained as KC
-from core.ambiguity.lambda_ils import (DEFAULT_MAX_NODES, SYM_RTOL, AmbiguityInputError,
+from core.gnss.ambiguity import _kernels as K
+from core.gnss.ambiguity import _kernels_constrained as KC
+from core.gnss.ambiguity.lambda_ils import (DEFAULT_MAX_NODES, SYM_RTOL, AmbiguityInputError,
                                        as_problem, raise_for_code)
 
 

@@ -1,12 +1,12 @@
 """IMU bridge frames -> calibrated body-frame gyro, accelerometer and magnetometer records.
 
-:class:`ImuDecoder` takes :class:`drivers.bridge.BridgeFrame` objects (from the serial parser
+:class:`ImuDecoder` takes :class:`drivers.imu.bridge.BridgeFrame` objects (from the serial parser
 or the CAN parser, the same frames either way), decodes the register words with the device
 modules, maps the microcontroller timestamps to the host monotonic clock
-(:class:`drivers.imu_clock.ImuClock`), applies the calibration and pushes fixed-size records
+(:class:`drivers.imu.clock.ImuClock`), applies the calibration and pushes fixed-size records
 (``core.frames.GYRO_DTYPE`` / ``ACC_DTYPE`` / ``MAG_DTYPE``) into the rings.
 
-Word layouts per sensor id (``drivers.bridge``; optional words in brackets)::
+Word layouts per sensor id (``drivers.imu.bridge``; optional words in brackets)::
 
     0x10 0x11 0x12  ADIS16255 on body axis x, y, z   GYRO_OUT [, TEMP_OUT [, DIAG_STAT]]
     0x20            SCA3000-D01                      X, Y, Z [, TEMP]
@@ -52,9 +52,9 @@ import numpy as np
 
 from core.frames import FLAG_ALARM, FLAG_GAP, FLAG_OVERFLOW, FLAG_SATURATED
 from core.params import check
-from drivers import adis16255, hmc5843, sca3000
-from drivers.bridge import GYRO_SENSORS, SENSOR_ACCEL, SENSOR_MAG, BridgeFrame, encode_frame
-from drivers.imu_clock import ImuClock, ImuClockParams, SeqTracker
+from drivers.imu import adis16255, hmc5843, sca3000
+from drivers.imu.bridge import GYRO_SENSORS, SENSOR_ACCEL, SENSOR_MAG, BridgeFrame, encode_frame
+from drivers.imu.clock import ImuClock, ImuClockParams, SeqTracker
 
 NAN = math.nan
 DEG = math.pi / 180.0
@@ -574,5 +574,5 @@ class ImuEncoder:
 
 
 def to_bridge_bytes(frames: Iterable[BridgeFrame]) -> bytes:
-    """The serial byte stream of ``frames`` (``drivers.bridge.encode_frame`` each)."""
+    """The serial byte stream of ``frames`` (``drivers.imu.bridge.encode_frame`` each)."""
     return b"".join(encode_frame(f.sensor_id, f.seq, f.t_us, f.words) for f in frames)

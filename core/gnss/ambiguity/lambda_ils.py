@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.ambiguity import _kernels as K
+from core.gnss.ambiguity import _kernels as K
 
 DEFAULT_MAX_NODES = 1_000_000
 # |Q_ij - Q_ji| allowed, relative to sqrt(Q_ii Q_jj): filter covariances are symmetric only

@@ -3,7 +3,7 @@
 The same microcontroller bridge can send its samples on a classic CAN bus instead of the
 serial line. A CAN frame carries what a serial bridge frame carries (sensor id, sequence
 counter, timestamp, register words); :class:`CanBridgeParser` turns CAN frames back into
-:class:`drivers.bridge.BridgeFrame` objects, so the same decoders (``drivers.imu``) sit behind
+:class:`drivers.imu.bridge.BridgeFrame` objects, so the same decoders (``drivers.imu.decoder``) sit behind
 both transports.
 
 Identifier (29-bit extended, one frame per sensor chip per sample)::
@@ -52,7 +52,7 @@ import struct
 import time
 from typing import Any, Callable
 
-from drivers.bridge import GYRO_SENSORS, SENSOR_ACCEL, SENSOR_MAG, BridgeFrame
+from drivers.imu.bridge import GYRO_SENSORS, SENSOR_ACCEL, SENSOR_MAG, BridgeFrame
 from drivers.transport import PortReader
 
 ID_PREFIX_DEFAULT = 0x01

@@ -17,14 +17,14 @@ silence (``retries``); a NAK is final for that command.
 Cold start: once a u-blox 8 set is acknowledged, the routine polls UBX-AID-EPH (empty payload:
 the receiver answers one AID-EPH per SV from the ephemerides it already holds), so the daemon
 need not wait up to 30 s for the broadcast subframes 1-3 of every satellite; the answers are
-ordinary frames of the port's parser (``drivers.ubx``, counters ``aid_eph``/``aid_eph_empty``).
+ordinary frames of the port's parser (``drivers.gnss.ubx``, counters ``aid_eph``/``aid_eph_empty``).
 Nothing waits for them: AID-EPH has no ACK, and a receiver without ephemerides answers empty
 ones. u-blox 9 has no AID-EPH (its MGA-DBD database dump is opaque), so when the u-blox 9 set
 succeeded nothing is polled. ``poll_ephemerides=False`` turns it off.
 
 :func:`run_configuration` needs only ``write(bytes)`` and a :class:`drivers.gnss.ReplyQueue`
-that the port's parser fills with :class:`drivers.ubx.UbxAck` frames, so it runs on any
-transport; the daemon starts it through the ``drivers.ubx.configure`` hook.
+that the port's parser fills with :class:`drivers.gnss.ubx.UbxAck` frames, so it runs on any
+transport; the daemon starts it through the ``drivers.gnss.ubx.configure`` hook.
 """
 
 from __future__ import annotations
@@ -35,8 +35,8 @@ from typing import Any, Callable
 
 from pyubx2 import SET_LAYER_RAM, TXN_NONE, UBXMessage
 
-from drivers.gnss import ReplyQueue, send_with_reply
-from drivers.ubx import (CLS_CFG, CLS_NAV, CLS_RXM, ID_NAV_PVT, ID_RXM_RAWX, ID_RXM_SFRBX,
+from drivers.gnss.replies import ReplyQueue, send_with_reply
+from drivers.gnss.ubx import (CLS_CFG, CLS_NAV, CLS_RXM, ID_NAV_PVT, ID_RXM_RAWX, ID_RXM_SFRBX,
                          UbxAck, aid_eph_poll, encode_frame)
 
 ID_CFG_MSG, ID_CFG_RATE, ID_CFG_VALSET = 0x01, 0x08, 0x8A
@@ -80,7 +80,7 @@ def run_configuration(write: Callable[[bytes], Any], replies: ReplyQueue, *, gen
               ports: tuple[str, ...] = ("UART1", "USB"), meas_period_ms: int = 1000,
               timeout_s: float = 1.0, retries: int = 2, poll_ephemerides: bool = True,
               clock: Callable[[], float] = time.monotonic) -> dict:
-    """Configure a u-blox receiver; returns the status dict (see ``drivers.gnss``).
+    """Configure a u-blox receiver; returns the status dict (see ``drivers.gnss.replies``).
 
     ``generation`` is ``"9"``, ``"8"`` or ``"auto"``. The result has ``state`` ``"ok"`` /
     ``"failed"``, ``generation`` (the command set that succeeded, or None), ``steps``,

@@ -3,7 +3,7 @@
 :func:`spp(epoch, store, params=SppParams(), x0_ecef_m=None) -> SppSolution` estimates the receiver
 position (ECEF, m) and clock bias (m and s) of one :class:`core.frames.GnssEpoch`. Model of a
 pseudorange: ``P = rho_sagnac + c dt_r - c dt_sv + I + T + e`` with the satellite state at the
-signal transmit time (:func:`core.orbit.sat_state_at_transmit`), the broadcast Klobuchar
+signal transmit time (:func:`core.gnss.orbit.sat_state_at_transmit`), the broadcast Klobuchar
 ionosphere when ``store.iono`` is set (:func:`klobuchar_delay_m`), the Saastamoinen troposphere
 with a standard atmosphere (:func:`saastamoinen_delay_m`), elevation weighting
 ``sigma = sigma_code_m / sin(el)`` and an elevation/C/N0 mask. After convergence the satellite with
@@ -13,7 +13,7 @@ the largest normalised residual is excluded while it exceeds ``outlier_sigma`` a
 solution at a known position (used for the slave receiver, whose position differs by the
 baseline only).
 
-The solution also carries, per used satellite, its :class:`core.orbit.SatState`, azimuth,
+The solution also carries, per used satellite, its :class:`core.gnss.orbit.SatState`, azimuth,
 elevation and the unit line of sight, so the double-difference builder reuses them.
 """
 
@@ -27,7 +27,7 @@ import numpy as np
 from core.constants import C_MPS, PI_GPS
 from core.frames import GnssEpoch, KlobucharIono
 from core.geodesy import ecef_to_geodetic, enu_rotation
-from core.orbit import EphemerisStore, SatState, range_sagnac, sat_state_at_transmit
+from core.gnss.orbit import EphemerisStore, SatState, range_sagnac, sat_state_at_transmit
 from core.params import check
 
 __all__ = ["SppParams", "SppSolution", "spp", "receiver_clock", "klobuchar_delay_m",

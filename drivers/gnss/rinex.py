@@ -31,7 +31,7 @@ from pathlib import Path
 
 from core.constants import SECONDS_PER_WEEK
 from core.frames import GnssEpoch, GpsEphemeris, KlobucharIono, SatObservation
-from core.orbit import EphemerisStore
+from core.gnss.orbit import EphemerisStore
 
 __all__ = ["RinexError", "RinexObs", "RinexNav", "read_obs", "read_nav", "gps_time_from_calendar",
            "ura_index_from_m"]

@@ -1,7 +1,7 @@
-"""What the GNSS receiver drivers (``drivers.ubx``, ``drivers.ashtech``) share: the daemon hooks.
+"""What the GNSS receiver drivers (``drivers.gnss.ubx``, ``drivers.gnss.ashtech``) share: the daemon hooks.
 
 The daemon finds a receiver type's driver module through ``service.pipeline.GNSS_DRIVERS``
-(``"ubx"`` -> ``drivers.ubx``, ``"ashtech"`` -> ``drivers.ashtech``). Each module provides
+(``"ubx"`` -> ``drivers.gnss.ubx``, ``"ashtech"`` -> ``drivers.gnss.ashtech``). Each module provides
 
 * ``parser(receiver_id)`` -> its incremental parser (``drivers.parser.FrameParser``);
 * ``configure(reader)``, the ``SerialReader`` on-open hook: it calls :func:`start_configuration`,

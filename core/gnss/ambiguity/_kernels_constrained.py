@@ -1,6 +1,6 @@
 """numba kernel of the Extended LAMBDA search (paper eqs. 2-13): primaries first, then the rest.
 
-Structure (exact, see core/ambiguity/constrained.py for the maths and conventions):
+Structure (exact, see core/gnss/ambiguity/constrained.py for the maths and conventions):
 
 1. Split a = (a_r, a_p), a_p the three primary ambiguities (undecorrelated, because the
    constraints bind them through r_p = H_p^-1 (phi_p - a_p), eq. (2)). Then
@@ -22,7 +22,7 @@ import math
 import numpy as np
 from numba import njit
 
-from core.ambiguity._kernels import (ERR_DEGENERATE_PRIMARIES, ERR_NONFINITE, ST_BUDGET,
+from core.gnss.ambiguity._kernels import (ERR_DEGENERATE_PRIMARIES, ERR_NONFINITE, ST_BUDGET,
                                      ST_NONE, ST_OK, check_inputs, ils_search, ils_work_size,
                                      ltdl, reduce_z, sort_store, store_bound, store_insert)
 

@@ -26,7 +26,7 @@ Frames out:
   restarted in between), or when the subHalfCyc bit changed under continued lock (the
   receiver moved the phase by half a cycle; a change of halfCyc alone moves nothing). The
   first valid phase of a PRN is no slip.
-* RXM-SFRBX (GPS L1 C/A) -> subframes into :class:`drivers.lnav.LnavAssembler` ->
+* RXM-SFRBX (GPS L1 C/A) -> subframes into :class:`drivers.gnss.lnav.LnavAssembler` ->
   :class:`core.frames.GpsEphemeris` when a set is complete; the full week comes from the
   latest RAWX week of the same stream (before any RAWX: the 2019-2038 roll-over era). The
   subframes of other signals (GPS CNAV has the same gnssId, told apart by sigId) and systems
@@ -34,7 +34,7 @@ Frames out:
 * NAV-PVT with gnssFixOK and a 2D/3D fix -> :class:`core.frames.ReceiverPosition` (ECEF from
   lat/lon/ellipsoidal height; NAV-PVT has no clock bias -> NaN).
 * ACK-ACK / ACK-NAK -> :class:`UbxAck`; while a configuration runs they go to its reply
-  queue instead (``parser.replies``, see :mod:`drivers.gnss`).
+  queue instead (``parser.replies``, see :mod:`drivers.gnss.replies`).
 * AID-EPH (0x0B 0x31, u-blox 6/7/8; the answer to the poll the u-blox 8 configuration sends,
   :func:`aid_eph_poll`) -> :class:`core.frames.GpsEphemeris` (counted ``aid_eph``; an SV
   without ephemeris, ``how`` = 0 or the 8-byte form, is counted ``aid_eph_empty``).
@@ -45,12 +45,12 @@ Frames out:
   SF3D0..SF3D7, U4 each: words 3..10 of subframes 1-3 with the parity removed, the 24 data
   bits in bits 23..0 (bits 31..24 ignored); the TOW count in them is not valid and the week in
   subframe 1 is already the week of toe. Poll: empty payload (all SVs, one AID-EPH each) or
-  one byte ``svid``. The fields are decoded by :func:`drivers.lnav.ephemeris_from_data_words`
+  one byte ``svid``. The fields are decoded by :func:`drivers.gnss.lnav.ephemeris_from_data_words`
   (the LNAV decoder on rebuilt words). u-blox 9 has no AID-EPH (its MGA-DBD dump is opaque).
 
 Other well-formed UBX messages are counted (``other_messages``) and dropped. NMEA sentences
 between frames (a u-blox port usually carries both) are recognised and counted (``nmea``,
-:mod:`drivers.nmea_scan`), so ``skipped_bytes`` counts only bytes that are neither.
+:mod:`drivers.gnss.nmea_scan`), so ``skipped_bytes`` counts only bytes that are neither.
 
 Encoders build payloads with ``struct`` from raw records (:class:`RawxRaw`, :class:`SfrbxRaw`,
 :class:`NavPvtRaw`), so ``decode_x(payload(encode_x(r))) == r`` and the bytes are exact;
@@ -69,9 +69,9 @@ import numpy as np
 from core.constants import SECONDS_PER_WEEK
 from core.frames import GnssEpoch, ReceiverPosition, SatObservation
 from core.geodesy import ecef_to_geodetic, geodetic_to_ecef
-from drivers import nmea_scan
-from drivers.gnss import CONFIG_COUNTERS, start_configuration
-from drivers.lnav import LnavAssembler, LnavError, data_words, ephemeris_from_data_words
+from drivers.gnss import nmea_scan
+from drivers.gnss.replies import CONFIG_COUNTERS, start_configuration
+from drivers.gnss.lnav import LnavAssembler, LnavError, data_words, ephemeris_from_data_words
 from drivers.parser import SkipCounter
 
 SYNC = b"\xb5\x62"
@@ -625,19 +625,19 @@ class UbxParser(SkipCounter):
             out.append(eph)
 
 
-# ---- the daemon's driver hooks (drivers.gnss, service.pipeline.GNSS_DRIVERS) ---------------
+# ---- the daemon's driver hooks (drivers.gnss.replies, service.pipeline.GNSS_DRIVERS) ---------------
 
 def parser(receiver_id: str) -> UbxParser:
     return UbxParser(receiver_id)
 
 
 def configure(reader, **options) -> None:
-    """On-open hook: configure the receiver (``drivers.ubx_config``) without blocking the reader.
+    """On-open hook: configure the receiver (``drivers.gnss.ubx.config``) without blocking the reader.
 
-    ``options`` go to :func:`drivers.ubx_config.run_configuration`: ``generation`` ("auto",
+    ``options`` go to :func:`drivers.gnss.ubx.config.run_configuration`: ``generation`` ("auto",
     "9", "8"), ``ports`` (u-blox 9 interfaces, default UART1 and USB), ``meas_period_ms``,
     ``timeout_s``, ``retries``; a bad value ends the run as ``failed`` with the reason in
     ``config_status``. Bind them with ``functools.partial(configure, ports=("UART2",))``.
     """
-    from drivers.ubx_config import run_configuration
+    from drivers.gnss.ubx.config import run_configuration
     start_configuration(reader, run_configuration, **options)

@@ -28,7 +28,7 @@ Sensor ids and their words (one frame per chip; all chips sampled on a tick carr
     0x30              HMC5843 magnetometer: X, Y, Z[, STATUS]
 
 The protocol itself is generic: the parser returns every well-formed frame whatever its
-sensor id; decoding the words is the job of the device modules (``drivers.adis16255`` ...).
+sensor id; decoding the words is the job of the device modules (``drivers.imu.adis16255`` ...).
 
 Parser behaviour (``drivers.parser.FrameParser``): bytes are scanned for the sync pair. A
 candidate whose version is not 1, whose ``n`` exceeds 16 or whose CRC does not match is
