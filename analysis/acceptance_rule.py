@@ -1,7 +1,7 @@
 """Measured failure rates of the fix acceptance rule (core.integrity.accept_fix), to choose its
 thresholds on data that is not the reported data: ``python -m analysis.acceptance_rule``.
 
-Single epochs of a fresh fixer (``core.fusion.GnssFixer``: float filter, Extended LAMBDA, the
+Single epochs of a fresh fixer (``core.gnss.fixer.GnssFixer``: float filter, Extended LAMBDA, the
 rule), 0.20 m baseline, GPS L1, the real skies at the site of the Septentrio pair (one per 5
 minutes over its ephemerides' fit window, 6 to 9 satellites above 10 deg), DD phase and code
 noise drawn exactly from the DdBuilder's model (0.004 cycles and 0.3 m at zenith, / sin(el)),
@@ -24,9 +24,12 @@ import math
 
 import numpy as np
 
+from analysis.ambiguity_problems import site_skies
 from core.constants import LAMBDA_L1_M
 from core.gnss.dd import DdEpoch, dd_covariance
-from core.fusion import AttitudeHint, FusionParams, GnssFixer
+from core.gnss.fix_records import AttitudeHint
+from core.gnss.fixer import GnssFixer
+from core.gnss.fusion_params import FusionParams
 
 D = math.pi / 180.0
 
@@ -51,8 +54,6 @@ def dd_epoch(los: np.ndarray, el: np.ndarray, r: np.ndarray, rng, sp=0.004, sc=0
 
 
 def run(trials: int, seed: int, grid, sats=(6, 7, 8, 9)):
-    from analysis.ambiguity_problems import site_skies
-
     rng = np.random.default_rng(seed)
     skies = [(los, el) for los, el in site_skies(300.0) if len(el) >= min(sats)]
     rows = []

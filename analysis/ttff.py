@@ -1,6 +1,6 @@
 """``compass ttff SOURCE``: the paper's time-to-first-fix experiment (Figure 3, Tables 2 and 3).
 
-A new GNSS filter (float filter and fixer, ``core.fusion.GnssFixer``) is started at every GNSS
+A new GNSS filter (float filter and fixer, ``core.gnss.fixer.GnssFixer``) is started at every GNSS
 epoch of SOURCE and run to its first accepted fix or the end of the data; the inertial filter
 keeps running (one filter through the whole recording, magnetometer and gyro aided, never
 GNSS-aided here, so the window centres do not depend on the fixes being measured). Per
@@ -37,6 +37,7 @@ import dataclasses
 import io
 import json
 import math
+import multiprocessing as mp
 import os
 import sys
 import time
@@ -46,11 +47,28 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.shared_data import real_data
 from core.constants import LAMBDA_L1_M
+from core.geodesy import ecef_to_geodetic
+from core.gnss.ambiguity import warm_up
 from core.gnss.dd import DdParams
+from core.gnss.engine import GnssFrontEnd
+from core.gnss.fix_records import AttitudeHint, FixEvent
 from core.gnss.fixed_baseline import solve_fixed
+from core.gnss.fixer import GnssFixer
 from core.gnss.float_filter import FloatFilterParams
-from core.fusion import CONSTRAINT_SETS, AttitudeHint, FixEvent, FusionParams, GnssFixer, GnssFrontEnd
+from core.gnss.fusion_params import CONSTRAINT_SETS, FusionParams
+from drivers.gnss.rinex import read_nav, read_obs
+from drivers.recording import RecordingReader
+from service.config import ConfigError, build, from_dict
+from service.config import load as load_config
+from service.fixer import build_fusion
+from service.pipeline import Pipeline
+from service.replay import replay
+from sim.cli import RECORD_T0_NS
+from sim.cli import load_source as load_sim_source
+from sim.source import TRUTH
+from sim.truth import read_truth
 
 PAPER = {   # Table 2 (static, 900 starts) and Table 3 (dynamic, 400 starts)
     "paper-static": {"none": (228.97, 700, 423), "length": (48.13, 900, 3),
@@ -109,9 +127,6 @@ def dataset_dir(d: dict, toml_dir: Path, file: str) -> Path:
     """The data directory of a dataset's ``[data]`` table: ``real = NAME`` is a folder of the shared
     real data (``shared/data/real/NAME`` beside the clone, or under $COMPASS_SHARED_DIR;
     analysis.shared_data), ``dir = PATH`` a directory, absolute or relative to the dataset file."""
-    from analysis.shared_data import real_data
-    from service.config import ConfigError
-
     if ("real" in d) == ("dir" in d):
         raise ConfigError(file, "data", "exactly one of real = NAME (shared/data/real/NAME) or dir = PATH")
     if "real" in d:
@@ -122,9 +137,6 @@ def dataset_dir(d: dict, toml_dir: Path, file: str) -> Path:
 
 def load_dataset(path: Path) -> Experiment:
     """A dataset TOML: RINEX pair + nav + truth + window centres (datasets/README.md)."""
-    from drivers.gnss.rinex import read_nav, read_obs
-    from service.config import ConfigError, build
-
     t0 = time.perf_counter()
     data = tomllib.loads(path.read_text())
     file = str(path)
@@ -215,7 +227,6 @@ class _CollectLink:
         self._events: list = []
 
     def submit(self, frame, t_rx_ns: int, hint) -> None:
-        from core.geodesy import ecef_to_geodetic
         for ea, dd, h in self.front.on_frame(frame, hint):
             self.pairs.append((ea, dd, h))
             if dd is not None:
@@ -233,11 +244,6 @@ def _run_stream(records_or_events, header: dict, cfg) -> tuple[list, object]:
     with the daemon's fusion (``service.fixer.build_fusion``: the configuration's algorithm
     sections, the recording's ports) whose GNSS link only collects; returns the (epoch_a, dd,
     hint) pairs and the fusion."""
-    from service.config import from_dict
-    from service.fixer import build_fusion
-    from service.pipeline import Pipeline
-    from service.replay import replay
-
     imu = {"transport": header.get("imu_transport", "serial"), "setup": header.get("imu_setup", "leveled")}
     if imu["transport"] == "serial":
         imu["port"] = "unused"
@@ -267,9 +273,6 @@ def _truth_epochs(pairs, truth) -> list[Epoch]:
 
 
 def load_recording(path: Path, truth_path: Path | None, cfg) -> Experiment:
-    from drivers.recording import RecordingReader
-    from sim.truth import read_truth
-
     t0 = time.perf_counter()
     if truth_path is None:
         truth_path = (path if path.is_dir() else path.parent) / "truth.jsonl"
@@ -286,12 +289,8 @@ def load_recording(path: Path, truth_path: Path | None, cfg) -> Experiment:
 
 def load_scenario(path: Path, cfg, duration_s: float | None) -> Experiment:
     """Simulate a scenario in memory (the bytes of ``compass sim --record``) and run it."""
-    from sim.cli import RECORD_T0_NS, load_source
-    from sim.source import TRUTH
-    from sim.truth import read_truth
-
     t0 = time.perf_counter()
-    src = load_source(str(path))
+    src = load_sim_source(str(path))
     truth_buf = io.BytesIO()
 
     def events():
@@ -325,15 +324,13 @@ def load_scenario(path: Path, cfg, duration_s: float | None) -> Experiment:
 
 
 def load_source(source: str, truth: str | None, config: str, duration_s: float | None) -> Experiment:
-    from service.config import load
-
     path = Path(source)
     if path.suffix == ".toml":
         data = tomllib.loads(path.read_text())
         if "data" in data:
             return load_dataset(path)
-        return load_scenario(path, load(config), duration_s)
-    return load_recording(path, Path(truth) if truth else None, load(config))
+        return load_scenario(path, load_config(config), duration_s)
+    return load_recording(path, Path(truth) if truth else None, load_config(config))
 
 
 # ---- judging a fix ------------------------------------------------------------------------------
@@ -398,7 +395,6 @@ def run_set(exp: Experiment, constraints: str, starts: list[int], workers: int) 
     global _EXP
     if workers <= 1 or len(starts) < 20:
         return [run_start(exp, constraints, k) for k in starts]
-    import multiprocessing as mp
     _EXP = exp
     # interleaved chunks: early starts run longest (unconstrained), so deal them out evenly
     chunks = [(constraints, starts[i::workers * 4]) for i in range(workers * 4)]
@@ -424,6 +420,7 @@ def summarize(constraints: str, res: list[StartResult], exp: Experiment) -> dict
 
 
 def plot(path: str, exp: Experiment, results: dict[str, list[StartResult]]) -> None:
+    # matplotlib only here: heavy, optional (--plot), and its backend must be chosen before pyplot
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -498,8 +495,6 @@ def _table(rows: list[dict], exp: Experiment) -> str:
 
 
 def main(args) -> int:
-    from service.config import ConfigError
-
     t0 = time.perf_counter()
     try:
         exp = load_source(args.source, args.truth, args.config, args.duration)
@@ -519,7 +514,6 @@ def main(args) -> int:
         except ValueError as e:
             print(f"compass ttff: {e}", file=sys.stderr)
             return 2
-    from core.gnss.ambiguity import warm_up
     warm_up()                        # compile once here, not in every forked worker
     sets = args.constraints or list(CONSTRAINT_SETS)
     starts = list(range(len(exp.epochs)))

@@ -184,7 +184,7 @@ SECTIONS: dict[str, str] = {
     "ambiguity": "core.gnss.ambiguity.params:AmbiguityParams",
     "magcal": "core.magcal:MagCalParams",
     "aiding": "core.aiding_switch:AidingParams",
-    "fusion": "core.fusion:FusionParams",
+    "fusion": "core.gnss.fusion_params:FusionParams",
 }
 
 

@@ -2,13 +2,13 @@
 thread beside the 265 Hz attitude loop.
 
 * :func:`build_fusion(cfg)` -- ``core.fusion.Fusion`` (inertial filter in the IMU's set-up +
-  GNSS compass) with a :class:`core.fusion.SyncLink`: everything runs in the caller's thread
+  GNSS compass) with a ``core.fusion.SyncLink``: everything runs in the caller's thread
   (``compass replay``, tests). ``service.pipeline.make_estimator`` uses it when both receivers
   are configured.
 * :func:`start_fixer(pipeline, session, device_id)` -- the live daemon: moves the fusion's GNSS
   engine into a :class:`FixerThread` and links the two threads by two SPSC rings
   (:class:`RingLink`): GNSS frames with the inertial hint of their epoch go from the attitude
-  loop to the fixer, :class:`core.fusion.FixEvent` results come back and are fused at their
+  loop to the fixer, ``core.gnss.fix_records.FixEvent`` results come back and are fused at their
   measurement time (the attitude filter re-runs its short history). The fixer publishes
   every epoch's outcome on ``compass/<device_id>/fix`` (``FixEvent.payload``, docs/fusion.md).
   The search kernels are numba ``nogil``, so a search does not hold up the attitude loop.
@@ -24,8 +24,22 @@ import math
 import threading
 import time
 
-from core.fusion import Fusion, FusionParams, GnssEngine, SyncLink
+import numpy as np
+import zenoh
+
+from core.aiding_switch import AidingSwitch
+from core.attitude import AttitudeFilter
+from core.constants import LAMBDA_L1_M
+from core.fusion import Fusion, SyncLink
+from core.gnss.ambiguity import warm_up as ambiguity_warm_up
+from core.gnss.dd import DdEpoch, dd_covariance
+from core.gnss.engine import GnssEngine
+from core.gnss.fix_records import AttitudeHint
+from core.gnss.fixer import GnssFixer
+from core.gnss.fusion_params import FusionParams
+from core.magcal import MagCalibration
 from core.ring import Ring
+from service.zenoh_io import key
 
 log = logging.getLogger("compass.fixer")
 
@@ -35,10 +49,6 @@ WAIT_S = 0.2
 def build_fusion(cfg, link=None) -> Fusion:
     """The fusion of a configuration; ``link`` replaces the default SyncLink around a GnssEngine
     of the configuration (``compass ttff`` passes its collector)."""
-    from core.aiding_switch import AidingSwitch
-    from core.attitude import AttitudeFilter
-    from core.magcal import MagCalibration
-
     setup = cfg.imu.setup if cfg.imu is not None else "yaw_only"
     if link is None:
         link = SyncLink(GnssEngine(cfg.section("fusion"), cfg.section("gnss_dd"), cfg.section("gnss_float")))
@@ -116,9 +126,6 @@ class FixerThread(threading.Thread):
 
 def start_fixer(pipeline, session, device_id: str) -> FixerThread | None:
     """Move the fusion's GNSS engine into its own thread; None if the estimator has none."""
-    from service.zenoh_io import key
-    import zenoh
-
     est = pipeline.estimator
     if not isinstance(est, Fusion) or not isinstance(est.link, SyncLink):
         return None
@@ -133,14 +140,6 @@ def start_fixer(pipeline, session, device_id: str) -> FixerThread | None:
 
 def warm_up() -> float:
     """Compile or load every numba kernel the fusion uses and run one fix; returns seconds."""
-    import numpy as np
-
-    from core.gnss.ambiguity import warm_up as ambiguity_warm_up
-    from core.attitude import AttitudeFilter
-    from core.constants import LAMBDA_L1_M
-    from core.gnss.dd import DdEpoch, dd_covariance
-    from core.fusion import AttitudeHint, GnssFixer
-
     t0 = time.perf_counter()
     ambiguity_warm_up()
     att = AttitudeFilter(setup="leveled")

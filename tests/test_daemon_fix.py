@@ -6,7 +6,11 @@ Checked by content, not by wall-clock time: the first fix comes within the first
 search (``search_s``), every fixed epoch's baseline is within a quarter wavelength of the truth,
 heading published as ``gnss_fixed`` follows the truth within 3 deg, nothing is labelled
 ``gnss_fixed`` before the first fixed epoch, and the status carries the fusion's counters. The
-wall-clock time to the first fixed heading is printed (docs/fusion.md)."""
+wall-clock time to the first fixed heading is printed (docs/fusion.md).
+
+The daemon's fixer thread itself (service.fixer.FixerThread, in this thread): a failing frame and
+a failing publisher are counted, never kill the loop, and the following events still arrive
+(DESIGN.md: bad input never kills a thread)."""
 
 import json
 import math
@@ -16,6 +20,7 @@ import time
 import numpy as np
 
 from procs import Subscription, sigterm, ubx_receivers, wait_ready, write_scenario
+from service.fixer import FixerThread, RingLink
 
 SCENARIO = """\
 source = "world"
@@ -105,3 +110,45 @@ def test_daemon_publishes_fixed_gnss_heading(tmp_path, free_port, write_config, 
     assert max(abs(e) for e in err) < 3.0
     st = got["status"][-1]["fusion"]
     assert st["gnss"]["fixer"]["accepted"] >= 1 and st["fixer_thread"]["errors"] == 0
+
+
+# ---- the fixer thread ------------------------------------------------------------------------------
+
+class _Ev:
+    def __init__(self, k):
+        self.k = k
+
+    def payload(self):
+        return {"k": self.k}
+
+
+class _Engine:
+    stop = None
+
+    def on_frame(self, frame, t_rx_ns, hint):
+        if frame == "bad":
+            raise ZeroDivisionError("broken frame")
+        if frame == 3:
+            self.stop()          # the loop ends after this pass
+        return [_Ev(frame)]
+
+
+def test_fixer_thread_survives_a_failing_frame_and_publisher():
+    engine = _Engine()
+    link = RingLink(engine, capacity=16)
+    published = []
+
+    def publish(text):
+        if '"k":2' in text:
+            raise OSError("zenoh gone")
+        published.append(text)
+
+    for f in (1, "bad", 2, 3):
+        link.submit(f, 0, None)
+    th = FixerThread(link, publish)
+    engine.stop = th.stop
+    th.run()                     # in this thread, deterministic: one pass over the queued frames
+    assert [e.k for e in link.poll()] == [1, 2, 3]
+    assert published == ['{"k":1}', '{"k":3}']
+    st = th.status()
+    assert st["frames"] == 4 and st["epochs"] == 3 and st["errors"] == 2 and st["lost"] == 0

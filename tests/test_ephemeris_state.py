@@ -1,19 +1,22 @@
-"""The broadcast ephemerides in the daemon's saved state (core.fusion.Fusion.persistent_state):
-save -> JSON -> restore; at the first epoch the restored ephemerides inside their fit interval
-reach the engine's store, which then selects the same ephemerides as the original one."""
+"""The broadcast ephemerides in the daemon's saved state (core.fusion.Fusion.persistent_state,
+core.gnss.ephemeris_state): save -> JSON -> restore; at the first epoch the restored ephemerides
+inside their fit interval reach the engine's store, which then selects the same ephemerides as
+the original one."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
 
+from core.attitude import AttitudeFilter
 from core.frames import GnssEpoch
+from core.fusion import Fusion, SyncLink
+from core.gnss.engine import GnssEngine
+from core.gnss.fusion_params import FusionParams
 from tests.test_aid_eph import _sim_ephemeris
 
 
 def _fusion():
-    from core.attitude import AttitudeFilter
-    from core.fusion import Fusion, FusionParams, GnssEngine, SyncLink
     return Fusion(FusionParams(), AttitudeFilter(setup="leveled"), SyncLink(GnssEngine()))
 
 

@@ -9,7 +9,7 @@
 from core.gnss.ambiguity.constrained import ConstrainedResult, SearchStatus, constrained_search
 from core.gnss.ambiguity.params import AmbiguityParams
 from core.gnss.ambiguity.lambda_ils import (AmbiguityInputError, IlsResult, SearchBudgetExhausted,
-                                       ils_search, lambda_search, ratio_test)
+                                            ils_search, lambda_search, ratio_test)
 from core.gnss.ambiguity.warmup import warm_up
 
 __all__ = [

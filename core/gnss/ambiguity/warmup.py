@@ -11,11 +11,11 @@ import time
 
 import numpy as np
 
+from core.gnss.ambiguity.constrained import constrained_search
+from core.gnss.ambiguity.lambda_ils import lambda_search
+
 
 def warm_up() -> float:
-    from core.gnss.ambiguity.constrained import constrained_search
-    from core.gnss.ambiguity.lambda_ils import lambda_search
-
     t0 = time.perf_counter()
     Q = np.array([[6.290, 5.978, 0.544], [5.978, 6.292, 2.340], [0.544, 2.340, 6.288]])
     lambda_search(np.array([5.45, 3.10, 2.97]), Q, m=2)

@@ -1,0 +1,117 @@
+"""The fixer side of the compass: broadcast ephemerides, pairing of the master (a) and slave (b)
+epochs, double differences (``core.gnss.dd``) and one ``core.gnss.fixer.GnssFixer``. Input:
+``on_frame(frame, t_rx_ns, hint)``; output: one ``FixEvent`` per paired epoch. Pure
+computation: the daemon runs it in the fixer thread (``service/fixer.py``), replay and tests in
+the caller's thread (``core.fusion.SyncLink``)."""
+
+from __future__ import annotations
+
+from collections import deque
+
+from core.constants import SECONDS_PER_WEEK
+from core.frames import GnssEpoch, GpsEphemeris, KlobucharIono
+from core.geodesy import ecef_to_geodetic
+from core.gnss.dd import DdBuilder, DdParams
+from core.gnss.fix_records import AttitudeHint, FixEvent
+from core.gnss.fixer import GnssFixer
+from core.gnss.float_filter import FloatFilterParams
+from core.gnss.fusion_params import FusionParams
+from core.gnss.orbit import EphemerisStore
+
+__all__ = ["GnssFrontEnd", "GnssEngine"]
+
+
+class GnssFrontEnd:
+    """Ephemerides and both receivers' epochs in; (epoch_a, dd or None, hint) per matched pair out.
+
+    Epochs of a (master) and b (slave) are matched by time tag within ``max_tag_offset_s``
+    (whichever arrives first waits, at most ``max_wait_s`` of GPS time); a DdEpoch of None comes
+    with the builder's reason in ``builder.last_reason``."""
+
+    def __init__(self, dd_params: DdParams = DdParams(), max_wait_s: float = 3.0):
+        self.store = EphemerisStore()
+        self.builder = DdBuilder(self.store, dd_params)
+        self.max_wait_s = max_wait_s
+        self._pending: dict[str, list] = {"a": [], "b": []}
+        self.counters = {"epochs_a": 0, "epochs_b": 0, "paired": 0, "unpaired": 0, "ephemerides": 0,
+                         "foreign": 0, "other_frames": 0}
+
+    @staticmethod
+    def _t(e: GnssEpoch) -> float:
+        return e.gps_week * SECONDS_PER_WEEK + e.tow_s
+
+    def on_frame(self, frame, hint: AttitudeHint | None = None) -> list:
+        c = self.counters
+        if isinstance(frame, GpsEphemeris):
+            c["ephemerides"] += self.store.add(frame)
+            return []
+        if isinstance(frame, KlobucharIono):
+            self.store.iono = frame
+            return []
+        if not isinstance(frame, GnssEpoch):
+            c["other_frames"] += 1
+            return []
+        rid = frame.receiver_id
+        if rid not in ("a", "b"):
+            c["foreign"] += 1
+            return []
+        c[f"epochs_{rid}"] += 1
+        other = "b" if rid == "a" else "a"
+        t = self._t(frame)
+        tol = self.builder.params.max_tag_offset_s
+        for j, (e2, h2) in enumerate(self._pending[other]):
+            if abs(self._t(e2) - t) <= tol:
+                del self._pending[other][j]
+                ea, eb, h = (frame, e2, hint) if rid == "a" else (e2, frame, h2)
+                self._purge(t)
+                c["paired"] += 1
+                return [(ea, self.builder.build(ea, eb), h)]
+        self._pending[rid].append((frame, hint))
+        self._purge(t)
+        return []
+
+    def _purge(self, t_now: float) -> None:
+        for rid, lst in self._pending.items():
+            keep = [(e, h) for e, h in lst if t_now - self._t(e) <= self.max_wait_s]
+            self.counters["unpaired"] += len(lst) - len(keep)
+            self._pending[rid] = keep
+
+
+class GnssEngine:
+    """The fixer side: front end + one :class:`GnssFixer`; ``on_frame`` -> list of FixEvent."""
+
+    def __init__(self, params: FusionParams = FusionParams(), dd_params: DdParams = DdParams(),
+                 float_params: FloatFilterParams = FloatFilterParams()):
+        self.params = params
+        self.front = GnssFrontEnd(dd_params)
+        self.fixer = GnssFixer(params, float_params)
+        self.last_event: FixEvent | None = None
+        self.integrity_events: deque = deque(maxlen=8)      # (t_gps_s, flag, reason)
+        self.counters = {"epochs": 0, "fixed_epochs": 0, "float_epochs": 0, "no_solution": 0}
+
+    def on_frame(self, frame, t_rx_ns: int = 0, hint: AttitudeHint | None = None) -> list[FixEvent]:
+        out = []
+        for ea, dd, h in self.front.on_frame(frame, hint):
+            self.counters["epochs"] += 1
+            if dd is None:
+                ev = FixEvent(h.t_ns if h is not None else -1, ea.gps_week, ea.tow_s,
+                              reason=f"no double differences: {self.front.builder.last_reason}")
+                self.counters["no_solution"] += 1
+            else:
+                ev = self.fixer.update(dd, h)
+                ev.position = (dd.lat_rad, dd.lon_rad, float(ecef_to_geodetic(dd.master_ecef_m)[2]))
+                self.counters["fixed_epochs" if ev.fixed else "float_epochs"] += 1
+                for flag, why in ev.integrity:
+                    self.integrity_events.append((round(ev.t_gps_s, 3), flag, why))
+            self.last_event = ev
+            out.append(ev)
+        return out
+
+    def status(self) -> dict:
+        ev = self.last_event
+        return {"state": ev.state if ev is not None else "none",
+                "satellites": ev.n_sats if ev is not None else 0,
+                "epochs": dict(self.counters), "front_end": dict(self.front.counters),
+                "dd_rejected": dict(self.front.builder.rejected),
+                "fixer": dict(self.fixer.counts),
+                "integrity_events": [{"t_gps_s": t, "flag": f, "reason": r} for t, f, r in list(self.integrity_events)]}

@@ -1,0 +1,309 @@
+"""The GNSS compass fixer: one float filter and its integers, per double-difference epoch (paper
+Figure 1, "As long as the integer ambiguities are not fixed the LAMBDA method is invoked").
+
+* **searching**: the float filter (eqs. 23, 24 + code) is updated; with at least ``min_dd``
+  double differences the Extended LAMBDA (``core.gnss.ambiguity.constrained_search``) runs with
+  the configured constraint set and the windows of ``core.gnss.search_windows``. The acceptance
+  rule (``core.integrity.accept_fix``) decides; an accepted fix is checked at once (length,
+  attitude gate) and, if it passes, the float ambiguities are removed from the filter;
+* **fixed**: the integers are carried across reference changes (``N_iK = N_iM - N_KM``), dropped
+  for slipped or lost satellites, and the baseline comes from carrier-phase pseudoranges of the
+  fixed DDs (eqs. 25, 26, ``core.gnss.fixed_baseline.solve_fixed``). Integrity every epoch: the
+  residual chi-square (one satellite with the largest standardised residual may be dropped as a
+  slip), the baseline length, and the yaw/pitch gate against the inertial estimate; a failure
+  drops the fix and the search restarts in the same epoch from a new float filter. Satellites
+  without an integer (risen, slipped) are fixed again **from the known baseline, the fixed
+  ambiguities held**: ``a_hat_m = phi_m - H_m r_fixed`` with its exact covariance, LAMBDA on
+  those alone, the same acceptance rule.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from core.constants import SECONDS_PER_WEEK
+from core.gnss.ambiguity import (AmbiguityInputError, SearchBudgetExhausted, SearchStatus,
+                                 constrained_search, lambda_search)
+from core.gnss.dd import DdEpoch
+from core.gnss.fix_records import AttitudeHint, FixEvent
+from core.gnss.fixed_baseline import FixedBaseline, baseline_angles, select_primary, solve_fixed
+from core.gnss.float_filter import FloatFilter, FloatFilterParams
+from core.gnss.fusion_params import CONSTRAINT_SETS, FusionParams
+from core.gnss.search_windows import search_windows
+from core.integrity import accept_fix, check_attitude, check_length, check_residuals
+
+__all__ = ["GnssFixer"]
+
+DEG = math.pi / 180.0
+
+
+def _subset(dd: DdEpoch, idx) -> DdEpoch:
+    """The DdEpoch restricted to rows ``idx`` (for the fixed solution of part of the DDs)."""
+    idx = list(idx)
+    return dataclasses.replace(
+        dd, prns=tuple(dd.prns[i] for i in idx), phase_cyc=dd.phase_cyc[idx], code_m=dd.code_m[idx],
+        h_cyc_per_m=dd.h_cyc_per_m[idx], cov_phase_cyc2=dd.cov_phase_cyc2[np.ix_(idx, idx)],
+        cov_code_m2=dd.cov_code_m2[np.ix_(idx, idx)], slip=dd.slip[idx], el_rad=dd.el_rad[idx],
+        az_rad=dd.az_rad[idx], los_enu=dd.los_enu[idx])
+
+
+DIFFUSE_PRIOR_LENGTHS = 100.0
+
+
+def _float_params(fp: FloatFilterParams, length_m: float, constraints: str) -> FloatFilterParams:
+    """The float filter of a constraint set. Its baseline prior ``0 +- l`` per axis is itself
+    knowledge of the length, so without constraints (the paper's original LAMBDA) the prior is
+    diffuse (``DIFFUSE_PRIOR_LENGTHS`` l per axis) while the motion noise stays ``2 l`` per
+    second (eq. 23: the platform only rotates)."""
+    if constraints != "none":
+        return dataclasses.replace(fp, baseline_length_m=length_m)
+    k = min(DIFFUSE_PRIOR_LENGTHS, 100.0 / length_m)          # FloatFilterParams allows l <= 100 m
+    return dataclasses.replace(fp, baseline_length_m=k * length_m, motion_lengths_per_s=fp.motion_lengths_per_s / k)
+
+
+class GnssFixer:
+    """Float filter + Extended LAMBDA + fixed-ambiguity tracking with integrity (module docstring).
+
+    ``update(dd, hint) -> FixEvent`` once per DD epoch, in time order. ``constraints`` overrides
+    ``params.constraints`` (``compass ttff`` runs one fixer per set)."""
+
+    def __init__(self, params: FusionParams = FusionParams(),
+                 float_params: FloatFilterParams = FloatFilterParams(), constraints: str | None = None):
+        self.p = params
+        self.constraints = constraints or params.constraints
+        if self.constraints not in CONSTRAINT_SETS:
+            raise ValueError(f"constraints: expected one of {', '.join(CONSTRAINT_SETS)}, got {constraints!r}")
+        self.ff = FloatFilter(_float_params(float_params, params.baseline_length_m, self.constraints))
+        self.ints: dict[int, int] = {}          # prn -> N (cycles) relative to self.ref
+        self.ref: int | None = None
+        self.is_fixed = False
+        self.t_search0: float | None = None     # GPS seconds (week * 604800 + t_gps)
+        self.t_fixed0: float | None = None
+        self.counts: dict[str, int] = {}
+
+    def _count(self, key: str) -> None:
+        self.counts[key] = self.counts.get(key, 0) + 1
+
+    # -- per epoch
+    def update(self, dd: DdEpoch, hint: AttitudeHint | None = None) -> FixEvent:
+        t = dd.week * SECONDS_PER_WEEK + dd.t_gps_s
+        ev = FixEvent(hint.t_ns if hint is not None else -1, dd.week, dd.t_gps_s, n_sats=dd.n + 1,
+                      ref_prn=dd.ref_prn, prns=dd.prns)
+        if self.is_fixed:
+            if self._track(dd, hint, t, ev):
+                return ev
+            self._lose(t)
+        return self._search(dd, hint, t, ev)
+
+    def _lose(self, t: float) -> None:
+        self.is_fixed = False
+        self.ints = {}
+        self.ref = None
+        self.ff.reset()
+        self.t_search0 = t
+        self.t_fixed0 = None
+        self._count("fix_lost")
+
+    def _float_solution(self, ev: FixEvent) -> None:
+        r, c = self.ff.baseline_enu_m, self.ff.cov_rr
+        if np.linalg.norm(r) > 0.0:
+            ev.baseline_enu_m = tuple(float(x) for x in r)
+            ev.length_m, ev.sigma_length_m, ev.yaw_rad, ev.sigma_yaw_rad, ev.pitch_rad, ev.sigma_pitch_rad = \
+                baseline_angles(r, c)
+
+    def _fixed_solution(self, ev: FixEvent, fx: FixedBaseline, n_fixed: int, t: float) -> None:
+        ev.state = "fixed"
+        ev.baseline_enu_m = tuple(float(x) for x in fx.r_enu_m)
+        ev.length_m, ev.sigma_length_m = fx.length_m, fx.sigma_length_m
+        ev.yaw_rad, ev.sigma_yaw_rad = fx.yaw_rad, fx.sigma_yaw_rad
+        ev.pitch_rad, ev.sigma_pitch_rad = fx.pitch_rad, fx.sigma_pitch_rad
+        ev.chi2, ev.n_fixed = fx.chi2, n_fixed
+        ev.fixed_s = t - self.t_fixed0
+        ev.search_s = self.t_fixed0 - self.t_search0
+
+    def _checks(self, fx: FixedBaseline, hint: AttitudeHint | None) -> list[tuple[str, str]]:
+        """Length and attitude-gate integrity of a fixed solution (paper: "Integrity Monitoring")."""
+        p = self.p
+        out = []
+        why = check_length(fx.length_m, p.baseline_length_m, p.length_tol)
+        if why:
+            out.append(("length", why))
+        if hint is not None:
+            # Against a GNSS-aided inertial estimate the gate is tight; otherwise (first fix,
+            # magnetometer or gyro yaw) it is the search window itself.
+            yaw_floor = (p.yaw_gate_deg if hint.gnss_aided else
+                         max(p.yaw_gate_deg, p.dyaw_deg + p.widen_sigma * math.degrees(hint.sigma_yaw_rad))) * DEG
+            pitch_floor = (p.pitch_gate_deg if hint.gnss_aided else max(p.pitch_gate_deg, p.dpitch_deg)) * DEG
+            sig_ok = p.max_window_sigma_deg * DEG
+            if hint.sigma_yaw_rad <= sig_ok:
+                why = check_attitude("yaw", fx.yaw_rad, fx.sigma_yaw_rad, hint.yaw_rad, hint.sigma_yaw_rad,
+                                     yaw_floor, p.gate_sigma)
+                if why:
+                    out.append(("yaw_gate", why))
+            if hint.sigma_pitch_rad <= sig_ok:
+                why = check_attitude("pitch", fx.pitch_rad, fx.sigma_pitch_rad, hint.pitch_rad,
+                                     hint.sigma_pitch_rad, pitch_floor, p.gate_sigma)
+                if why:
+                    out.append(("pitch_gate", why))
+        return out
+
+    def _search(self, dd: DdEpoch, hint: AttitudeHint | None, t: float, ev: FixEvent) -> FixEvent:
+        p = self.p
+        if self.t_search0 is None:
+            self.t_search0 = t
+        ev.search_s = t - self.t_search0
+        try:
+            self.ff.update(dd)                                                        # eqs. (23), (24)
+        except np.linalg.LinAlgError:
+            self.ff.reset()
+            self._count("float_filter_reset")
+            ev.reason = "float filter reset (numerical)"
+            return ev
+        ev.state = "float"
+        self._float_solution(ev)
+        if dd.n < p.min_dd:
+            ev.reason = f"{dd.n + 1} satellites (need {p.min_dd + 1})"
+            return ev
+        win = search_windows(p, self.constraints, hint)
+        ev.constraints, ev.windows = win.label, win.info
+        try:
+            sel = select_primary(dd.h_cyc_per_m, dd.cov_phase_cyc2)                  # eq. (2)
+            res = constrained_search(self.ff.ambiguities_cyc, self.ff.cov_aa, dd.h_cyc_per_m, dd.phase_cyc,
+                                     np.array(sel.indices), m=2, max_nodes=p.max_nodes,
+                                     dd_phase_cov_cyc2=dd.cov_phase_cyc2, **win.kwargs)
+        except (AmbiguityInputError, ValueError, np.linalg.LinAlgError) as e:
+            self._count("search_error")
+            ev.search_status, ev.reason = "error", f"search: {e}"
+            return ev
+        ev.nodes = res.nodes
+        ev.search_status = {SearchStatus.OK: "ok", SearchStatus.BUDGET: "budget",
+                            SearchStatus.NONE: "none"}[res.status]
+        ev.sqnorm = float(res.sqnorm[0]) if len(res.sqnorm) else math.nan
+        fx = solve_fixed(dd, res.candidates[0]) if len(res.sqnorm) else None           # eqs. (25), (26)
+        acc = accept_fix(res.sqnorm, res.status != SearchStatus.BUDGET, fx.chi2 if fx else math.nan,
+                         dd.n - 3, p.ratio_min, p.alpha_fix)
+        ev.ratio, ev.chi2 = acc.ratio, acc.chi2
+        if not acc.accepted:
+            ev.reason = acc.reason
+            return ev
+        cand = res.candidates[0]
+        ev.accepted = True
+        ev.candidate = tuple(int(x) for x in cand)
+        self._count("accepted")
+        bad = self._checks(fx, hint)
+        if bad:
+            ev.integrity.extend(bad)
+            ev.reason = "fix rejected: " + "; ".join(r for _, r in bad)
+            for k, _ in bad:
+                self._count(f"rejected_{k}")
+            # the fix is refused; keep the baseline it would have given for inspection
+            ev.baseline_enu_m = tuple(float(x) for x in fx.r_enu_m)
+            ev.length_m, ev.yaw_rad, ev.pitch_rad = fx.length_m, fx.yaw_rad, fx.pitch_rad
+            return ev
+        self.is_fixed = True
+        self.ints = {q: int(n) for q, n in zip(dd.prns, cand)}
+        self.ref = dd.ref_prn
+        self.ff.reset_ambiguities()           # "the vector of floating ambiguities is eliminated"
+        self.t_fixed0 = t
+        self._fixed_solution(ev, fx, dd.n, t)
+        return ev
+
+    def _carry(self, dd: DdEpoch, ev: FixEvent) -> str:
+        """Bring the integers to this epoch's reference and satellites; a reason if impossible."""
+        if dd.ref_prn != self.ref:
+            if dd.ref_prn not in self.ints:
+                return f"new reference satellite {dd.ref_prn} has no fixed ambiguity"
+            n_km = self.ints.pop(dd.ref_prn)
+            ints = {q: n - n_km for q, n in self.ints.items()}                          # N_iK = N_iM - N_KM
+            ints[self.ref] = -n_km
+            self.ints, self.ref = ints, dd.ref_prn
+        elif dd.ref_slip:
+            return f"reference satellite {dd.ref_prn} slipped"
+        present = set(dd.prns)
+        slipped = {q for q, s in zip(dd.prns, dd.slip) if s}
+        gone = [q for q in self.ints if q not in present or q in slipped]
+        for q in gone:
+            del self.ints[q]
+            self._count("slip_or_lost")
+        ev.dropped = tuple(sorted(q for q in gone if q in slipped))
+        return ""
+
+    def _solve(self, dd: DdEpoch):
+        idx = [i for i, q in enumerate(dd.prns) if q in self.ints]
+        sub = _subset(dd, idx)
+        return idx, sub, solve_fixed(sub, np.array([self.ints[q] for q in sub.prns], dtype=float))
+
+    def _track(self, dd: DdEpoch, hint: AttitudeHint | None, t: float, ev: FixEvent) -> bool:
+        """One epoch with fixed integers; False (reasons in ev) when the fix is lost."""
+        p = self.p
+        why = self._carry(dd, ev)
+        if not why and len(self.ints) < p.min_dd:
+            why = f"only {len(self.ints)} fixed ambiguities left (need {p.min_dd})"
+        if why:
+            ev.integrity.append(("continuity", why))
+            return False
+        idx, sub, fx = self._solve(dd)
+        ok, worst = check_residuals(fx.residuals_cyc, sub.cov_phase_cyc2, sub.h_cyc_per_m, fx.chi2, fx.dof,
+                                    p.alpha_residual)
+        if not ok:                                  # one suspect: treat as a slip, test again
+            q = sub.prns[worst]
+            del self.ints[q]
+            ev.dropped = tuple(sorted(set(ev.dropped) | {q}))
+            self._count("residual_drop")
+            if len(self.ints) >= p.min_dd:
+                idx, sub, fx = self._solve(dd)
+                ok, _ = check_residuals(fx.residuals_cyc, sub.cov_phase_cyc2, sub.h_cyc_per_m, fx.chi2,
+                                        fx.dof, p.alpha_residual)
+            if not ok:
+                ev.integrity.append(("residuals", f"carrier-phase residuals inconsistent (chi2 {fx.chi2:.1f}, "
+                                                  f"{fx.dof} dof): slip or wrong fix"))
+                self._count("rejected_residuals")
+                return False
+        bad = self._checks(fx, hint)
+        if bad:
+            ev.integrity.extend(bad)
+            for k, _ in bad:
+                self._count(f"rejected_{k}")
+            return False
+        missing = [i for i, q in enumerate(dd.prns) if q not in self.ints]
+        if missing:
+            got = self._refix(dd, idx, missing)
+            if got:
+                ev.refixed = tuple(sorted(got))
+                idx, sub, fx = self._solve(dd)
+        ev.candidate = tuple(self.ints.get(q, 0) for q in dd.prns)
+        self._fixed_solution(ev, fx, len(idx), t)
+        return True
+
+    def _refix(self, dd: DdEpoch, known: list[int], missing: list[int]) -> list[int]:
+        """Integers of ``missing`` DDs from the baseline of the ``known`` (held) ones; the PRNs fixed."""
+        h, c = dd.h_cyc_per_m, dd.cov_phase_cyc2
+        ck, hk = c[np.ix_(known, known)], h[known]
+        w = np.linalg.solve(ck, hk)                                # C_k^-1 H_k
+        k_mat = np.linalg.solve(hk.T @ w, w.T)                     # r = K (phi_k - N_k), eq. (26)
+        n_k = np.array([self.ints[dd.prns[i]] for i in known], dtype=float)
+        r = k_mat @ (dd.phase_cyc[known] - n_k)
+        a_hat = dd.phase_cyc[missing] - h[missing] @ r             # eq. (25) solved for N_m
+        a_mat = np.zeros((len(missing), dd.n))
+        a_mat[:, missing] = np.eye(len(missing))
+        a_mat[:, known] = -h[missing] @ k_mat
+        q = a_mat @ c @ a_mat.T
+        q = 0.5 * (q + q.T)
+        try:
+            cands, s = lambda_search(a_hat, q, m=2, max_nodes=self.p.max_nodes)
+        except (AmbiguityInputError, SearchBudgetExhausted):
+            self._count("refix_error")
+            return []
+        acc = accept_fix(s, True, float(s[0]), len(missing), self.p.ratio_min, self.p.alpha_fix)
+        if not acc.accepted:
+            self._count("refix_refused")
+            return []
+        got = []
+        for i, n in zip(missing, cands[0]):
+            self.ints[dd.prns[i]] = int(n)
+            got.append(dd.prns[i])
+        self._count("refixed")
+        return got
