@@ -43,7 +43,7 @@ from drivers.imu.adis16255 import Diag
 from drivers.imu.bridge import encode_frame
 from drivers.imu.can_bridge import CAN_EFF_FLAG, CAN_EFF_MASK, RECORD, RECORD_LEN, can_id, encode_payload, encode_record
 from drivers.imu.decoder import GyroSettings, ImuEncoder, MagSettings
-from drivers.gnss.ubx.config import ID_CFG_VALSET
+from drivers.gnss.ubx.messages import ID_CFG_VALSET
 from drivers.gnss.lnav import encode_subframes, ephemeris_from_subframes, subframes_from_ephemeris, transmission_week
 from sim import truth as truth_rows
 from sim.constellation import Constellation, gps_time_add

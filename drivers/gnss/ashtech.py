@@ -324,7 +324,7 @@ class AshtechParser(SkipCounter):
         self._last_phase: dict[int, tuple[int, float]] = {}   # prn -> (t_ms, phase cyc)
         self._issued: dict[int, tuple[int, int, int]] = {}
         self.last_rejection = ""
-        self.replies = None                       # a drivers.gnss.ReplyQueue while configuring
+        self.replies = None                       # a drivers.gnss.replies.ReplyQueue while configuring
         self.config_status: dict = {}
         self.counters: dict[str, int] = {
             "bytes": 0, "frames": 0, "crc_errors": 0, "resyncs": 0, "skipped_bytes": 0,

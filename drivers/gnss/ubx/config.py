@@ -22,9 +22,11 @@ Nothing waits for them: AID-EPH has no ACK, and a receiver without ephemerides a
 ones. u-blox 9 has no AID-EPH (its MGA-DBD database dump is opaque), so when the u-blox 9 set
 succeeded nothing is polled. ``poll_ephemerides=False`` turns it off.
 
-:func:`run_configuration` needs only ``write(bytes)`` and a :class:`drivers.gnss.ReplyQueue`
-that the port's parser fills with :class:`drivers.gnss.ubx.UbxAck` frames, so it runs on any
-transport; the daemon starts it through the ``drivers.gnss.ubx.configure`` hook.
+:func:`run_configuration` needs only ``write(bytes)`` and a :class:`drivers.gnss.replies.ReplyQueue`
+that the port's parser fills with :class:`drivers.gnss.ubx.records.UbxAck` frames, so it runs
+on any transport; the daemon starts it through the ``drivers.gnss.ubx.configure`` hook.
+CFG-VALSET and CFG-RATE are built by pyubx2, CFG-MSG and the AID-EPH poll by ``struct``
+(``drivers.gnss.ubx.messages``).
 """
 
 from __future__ import annotations
@@ -33,14 +35,15 @@ import struct
 import time
 from typing import Any, Callable
 
-from pyubx2 import SET_LAYER_RAM, TXN_NONE, UBXMessage
+from pyubx2 import SET, SET_LAYER_RAM, TXN_NONE, UBXMessage
 
 from drivers.gnss.replies import ReplyQueue, send_with_reply
-from drivers.gnss.ubx import (CLS_CFG, CLS_NAV, CLS_RXM, ID_NAV_PVT, ID_RXM_RAWX, ID_RXM_SFRBX,
-                         UbxAck, aid_eph_poll, encode_frame)
+from drivers.gnss.ubx.codec import aid_eph_poll
+from drivers.gnss.ubx.framing import encode_frame
+from drivers.gnss.ubx.messages import (CLS_CFG, CLS_NAV, CLS_RXM, ID_CFG_MSG, ID_NAV_PVT, ID_RXM_RAWX,
+                                       ID_RXM_SFRBX, TIMEREF_GPS)
+from drivers.gnss.ubx.records import UbxAck
 
-ID_CFG_MSG, ID_CFG_RATE, ID_CFG_VALSET = 0x01, 0x08, 0x8A
-TIMEREF_GPS = 1
 OUTPUT_MESSAGES = (("UBX_RXM_RAWX", CLS_RXM, ID_RXM_RAWX), ("UBX_RXM_SFRBX", CLS_RXM, ID_RXM_SFRBX),
                    ("UBX_NAV_PVT", CLS_NAV, ID_NAV_PVT))
 PORTS = ("UART1", "UART2", "USB", "I2C", "SPI")
@@ -60,8 +63,9 @@ def valset_command(ports: tuple[str, ...] = ("UART1", "USB"), meas_period_ms: in
 
 def legacy_commands(meas_period_ms: int = 1000) -> list[tuple[str, bytes]]:
     """The u-blox 8 CFG-RATE and CFG-MSG frames, with names for the status."""
-    cmds = [("CFG-RATE", encode_frame(CLS_CFG, ID_CFG_RATE, struct.pack("<HHH", meas_period_ms, 1, TIMEREF_GPS)))]
-    for name, cls, mid in OUTPUT_MESSAGES:
+    cmds = [("CFG-RATE", UBXMessage("CFG", "CFG-RATE", SET, measRate=meas_period_ms, navRate=1,
+                                    timeRef=TIMEREF_GPS).serialize())]
+    for name, cls, mid in OUTPUT_MESSAGES:      # the 3-byte CFG-MSG: rate on the port it arrives on
         cmds.append((f"CFG-MSG {name}", encode_frame(CLS_CFG, ID_CFG_MSG, struct.pack("<BBB", cls, mid, 1))))
     return cmds
 

@@ -1,0 +1,195 @@
+"""The UBX messages this driver uses, as data: identities, payload layouts, length rules.
+
+In the manner of pyubx2's ``ubxtypes_*`` modules: the protocol knowledge is tables, and the
+code that reads or writes a payload walks them. Identities are pyubx2's names
+(``ubxtypes_core.UBX_MSGIDS``); a test checks every class/id and every layout here against
+pyubx2's own tables, field by field (name, offset, size).
+
+Who reads and writes each payload (measured on the real F9 log, 536 RXM-RAWX with about 70
+signals each, 2328 RXM-SFRBX, 536 NAV-PVT; docs/gnss-drivers.md "pyubx2"):
+
+============  ==================  ==================  =========================================
+message       parse               generate            why
+============  ==================  ==================  =========================================
+RXM-RAWX      struct (``RAWX_*``)  struct             pyubx2 parses 28x slower (3.6 ms per
+                                                      message against 0.13 ms) and builds one
+                                                      from keywords in ~3 ms (12 signals)
+NAV-PVT       struct (``NAV_PVT``) struct             pyubx2 1.4.0 rounds the scaled lat/lon
+                                                      (not the wire value x 1e-7 in 104 / 234
+                                                      of 536 frames) and its serialize of them
+                                                      does not give the wire bytes back
+AID-EPH       pyubx2              struct (``AID_EPH``) pyubx2 1.4.0 builds neither the 104-byte
+                                                      form nor the one-SV poll from keywords
+RXM-SFRBX     pyubx2              pyubx2
+ACK-ACK/NAK   pyubx2              pyubx2
+CFG-VALSET    --                  pyubx2 (configdb)
+CFG-RATE      --                  pyubx2
+CFG-MSG       --                  struct              the 3-byte form (rate on the current
+                                                      port) is not reachable from keywords
+============  ==================  ==================  =========================================
+
+A layout is a tuple of ``(field of our record, type, ICD name)`` in wire order; the types are
+pyubx2's (``U1`` ``I1`` ``X1`` ``U2`` ... ``R8``) plus ``S<n>`` for n raw bytes kept as
+``bytes``. :func:`struct_of` turns one into a little-endian ``struct.Struct``.
+"""
+
+from __future__ import annotations
+
+import struct
+
+# ---- identities ------------------------------------------------------------------------------
+
+CLS_NAV, CLS_RXM, CLS_ACK, CLS_CFG, CLS_MON, CLS_AID = 0x01, 0x02, 0x05, 0x06, 0x0A, 0x0B
+ID_NAV_PVT, ID_RXM_RAWX, ID_RXM_SFRBX, ID_AID_EPH = 0x07, 0x15, 0x13, 0x31
+ID_ACK_NAK, ID_ACK_ACK = 0x00, 0x01
+ID_CFG_MSG, ID_CFG_RATE, ID_CFG_VALSET = 0x01, 0x08, 0x8A
+
+# pyubx2 identity -> (class, id) of every message the driver reads or writes
+MSGIDS: dict[str, tuple[int, int]] = {
+    "NAV-PVT": (CLS_NAV, ID_NAV_PVT),
+    "RXM-RAWX": (CLS_RXM, ID_RXM_RAWX),
+    "RXM-SFRBX": (CLS_RXM, ID_RXM_SFRBX),
+    "ACK-NAK": (CLS_ACK, ID_ACK_NAK),
+    "ACK-ACK": (CLS_ACK, ID_ACK_ACK),
+    "CFG-MSG": (CLS_CFG, ID_CFG_MSG),
+    "CFG-RATE": (CLS_CFG, ID_CFG_RATE),
+    "CFG-VALSET": (CLS_CFG, ID_CFG_VALSET),
+    "AID-EPH": (CLS_AID, ID_AID_EPH),
+}
+
+# Classes of the u-blox 6..9 protocols (NAV RXM INF ACK CFG UPD MON AID TIM ESF MGA LOG SEC HNR
+# NAV2); a sync pair followed by any other class byte is not a frame.
+UBX_CLASSES = frozenset((0x01, 0x02, 0x04, 0x05, 0x06, 0x09, 0x0A, 0x0B, 0x0D, 0x10, 0x13, 0x21,
+                         0x27, 0x28, 0x29))
+
+# ---- field values --------------------------------------------------------------------------------
+
+GNSS_GPS = 0                        # gnssId
+SIG_GPS_L1CA = 0                    # sigId of GPS L1 C/A
+LOCKTIME_MAX_MS = 64500             # RAWX locktime saturates here
+CP_STD_INVALID = 15                 # RAWX cpStdev index meaning "no estimate"
+TIMEREF_GPS = 1                     # CFG-RATE timeRef
+
+# ---- layouts of the payloads coded with struct ---------------------------------------------------
+
+_STRUCT_CODES = {"U1": "B", "I1": "b", "X1": "B", "U2": "H", "I2": "h", "X2": "H",
+                 "U4": "I", "I4": "i", "X4": "I", "R4": "f", "R8": "d"}
+
+RAWX_HEAD = (
+    ("rcv_tow_s", "R8", "rcvTow"),
+    ("week", "U2", "week"),
+    ("leap_s", "I1", "leapS"),
+    ("num_meas", "U1", "numMeas"),
+    ("rec_stat", "X1", "recStat"),            # bit0 leapSec, bit1 clkReset
+    ("version", "U1", "version"),
+    ("reserved", "S2", "reserved1"),
+)
+RAWX_MEAS = (                                  # repeated num_meas times
+    ("pr_m", "R8", "prMes"),
+    ("cp_cyc", "R8", "cpMes"),
+    ("do_hz", "R4", "doMes"),
+    ("gnss_id", "U1", "gnssId"),
+    ("sv_id", "U1", "svId"),
+    ("sig_id", "U1", "sigId"),
+    ("freq_id", "U1", "freqId"),
+    ("locktime_ms", "U2", "locktime"),
+    ("cno_dbhz", "U1", "cno"),
+    ("pr_std", "X1", "prStdev"),              # bits 3..0: 0.01 * 2^n m
+    ("cp_std", "X1", "cpStdev"),              # bits 3..0: 0.004 * n cycles, 15 invalid
+    ("do_std", "X1", "doStdev"),              # bits 3..0: 0.002 * 2^n Hz
+    ("trk_stat", "X1", "trkStat"),            # bit0 prValid, bit1 cpValid, bit2 halfCyc, bit3 subHalfCyc
+    ("reserved", "U1", "reserved2"),
+)
+SFRBX_HEAD = (                                 # then num_words x U4 data words
+    ("gnss_id", "U1", "gnssId"),
+    ("sv_id", "U1", "svId"),
+    ("sig_id", "U1", "sigId"),
+    ("freq_id", "U1", "freqId"),
+    ("num_words", "U1", "numWords"),
+    ("chn", "U1", "chn"),
+    ("version", "U1", "version"),
+    ("reserved", "U1", "reserved0"),
+)
+SFRBX_MAX_WORDS = 255
+NAV_PVT = (
+    ("itow_ms", "U4", "iTOW"),
+    ("year", "U2", "year"),
+    ("month", "U1", "month"),
+    ("day", "U1", "day"),
+    ("hour", "U1", "hour"),
+    ("minute", "U1", "min"),
+    ("second", "U1", "second"),
+    ("valid", "X1", "valid"),
+    ("t_acc_ns", "U4", "tAcc"),
+    ("nano_ns", "I4", "nano"),
+    ("fix_type", "U1", "fixType"),            # 0 none, 1 DR, 2 2D, 3 3D, 4 GNSS+DR, 5 time only
+    ("flags", "X1", "flags"),                 # bit0 gnssFixOK
+    ("flags2", "X1", "flags2"),
+    ("num_sv", "U1", "numSV"),
+    ("lon_1e7deg", "I4", "lon"),
+    ("lat_1e7deg", "I4", "lat"),
+    ("height_mm", "I4", "height"),            # above the ellipsoid
+    ("hmsl_mm", "I4", "hMSL"),
+    ("h_acc_mm", "U4", "hAcc"),
+    ("v_acc_mm", "U4", "vAcc"),
+    ("vel_n_mmps", "I4", "velN"),
+    ("vel_e_mmps", "I4", "velE"),
+    ("vel_d_mmps", "I4", "velD"),
+    ("g_speed_mmps", "I4", "gSpeed"),
+    ("head_mot_1e5deg", "I4", "headMot"),
+    ("s_acc_mmps", "U4", "sAcc"),
+    ("head_acc_1e5deg", "U4", "headAcc"),
+    ("p_dop_001", "U2", "pDOP"),
+    ("flags3", "X2", "flags3"),               # u-blox 9: bit0 invalidLlh; reserved on u-blox 8
+    ("reserved", "S4", "reserved0"),
+    ("head_veh_1e5deg", "I4", "headVeh"),
+    ("mag_dec_001deg", "I2", "magDec"),
+    ("mag_acc_001deg", "U2", "magAcc"),
+)
+AID_EPH_HEAD = (
+    ("svid", "U4", "svid"),
+    ("how", "U4", "how"),                     # hand-over word of subframe 1; 0: no ephemeris follows
+)
+AID_EPH_WORDS = 24                             # optional: SF1D0..SF3D7, U4 each (drivers.gnss.lnav)
+ACK = (
+    ("cls", "U1", "clsID"),
+    ("msg_id", "U1", "msgID"),
+)
+
+
+def struct_of(layout) -> struct.Struct:
+    """The little-endian ``struct.Struct`` of a layout table."""
+    codes = []
+    for _, tp, _ in layout:
+        codes.append(f"{tp[1:]}s" if tp.startswith("S") else _STRUCT_CODES[tp])
+    return struct.Struct("<" + "".join(codes))
+
+
+RAWX_HEAD_STRUCT = struct_of(RAWX_HEAD)          # 16 bytes
+RAWX_MEAS_STRUCT = struct_of(RAWX_MEAS)          # 32 bytes
+SFRBX_HEAD_STRUCT = struct_of(SFRBX_HEAD)        # 8 bytes
+NAV_PVT_STRUCT = struct_of(NAV_PVT)              # 92 bytes
+AID_EPH_HEAD_STRUCT = struct_of(AID_EPH_HEAD)    # 8 bytes
+AID_EPH_WORDS_STRUCT = struct.Struct(f"<{AID_EPH_WORDS}I")
+ACK_STRUCT = struct_of(ACK)                      # 2 bytes
+
+NAV_PVT_LEN = NAV_PVT_STRUCT.size
+AID_EPH_LENGTHS = (AID_EPH_HEAD_STRUCT.size, AID_EPH_HEAD_STRUCT.size + AID_EPH_WORDS_STRUCT.size)   # 8, 104
+
+
+# ---- payload lengths -----------------------------------------------------------------------------
+
+def length_possible(cls: int, mid: int, length: int) -> bool:
+    """Whether a payload length fits the layout of a message the parser decodes (checked
+    before waiting for the payload, so a corrupted length does not hold the stream back)."""
+    if cls == CLS_RXM and mid == ID_RXM_RAWX:
+        return length >= RAWX_HEAD_STRUCT.size and (length - RAWX_HEAD_STRUCT.size) % RAWX_MEAS_STRUCT.size == 0
+    if cls == CLS_RXM and mid == ID_RXM_SFRBX:
+        return SFRBX_HEAD_STRUCT.size <= length <= SFRBX_HEAD_STRUCT.size + 4 * SFRBX_MAX_WORDS and length % 4 == 0
+    if cls == CLS_NAV and mid == ID_NAV_PVT:
+        return length == NAV_PVT_LEN
+    if cls == CLS_ACK:
+        return length == ACK_STRUCT.size
+    if cls == CLS_AID and mid == ID_AID_EPH:
+        return length in (0, 1) + AID_EPH_LENGTHS          # 0, 1: polls (host -> receiver)
+    return True
