@@ -23,7 +23,7 @@ import dataclasses
 import time
 from pathlib import Path
 
-from core.frames import GnssEpoch, GpsEphemeris, ReceiverPosition, SatObservation
+from core.frames import GnssEpoch, KeplerEphemeris, ReceiverPosition, SatObservation
 from drivers.gnss import ashtech, lnav, ubx
 from analysis.shared_data import real_data
 
@@ -45,7 +45,7 @@ def _epoch(k: int) -> GnssEpoch:
 def _ephemerides() -> list:
     """The real excerpt's ephemerides, through the UBX parser (the excerpt has no RAWX)."""
     return [f for f in ubx.UbxParser("a", week_hint=WEEK).feed(SFRBX.read_bytes())
-            if isinstance(f, GpsEphemeris)]
+            if isinstance(f, KeplerEphemeris)]
 
 
 def _ubx_stream(n_epochs: int) -> bytes:

@@ -7,7 +7,7 @@ sample order (see ``service.pipeline``):
   loop, and after it the loop may call ``output()``;
 * ``on_accel(rec)`` / ``on_mag(rec)`` for ``ACC_DTYPE`` / ``MAG_DTYPE`` records strictly older
   than the next gyro sample;
-* ``on_gnss(frame, t_rx_ns)`` for each GNSS frame (``GnssEpoch``, ``GpsEphemeris`` ...), once
+* ``on_gnss(frame, t_rx_ns)`` for each GNSS frame (``GnssEpoch``, ``KeplerEphemeris`` ...), once
   the gyro samples have passed its receive time by the pipeline's hold-off;
 * ``output()`` returns the JSON-ready payload fields (units in the names, at least
   ``yaw_deg`` and ``source``), or None while there is nothing to publish.

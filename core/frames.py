@@ -21,9 +21,16 @@ NAN = math.nan
 
 @dataclass(frozen=True, slots=True)
 class SatObservation:
-    """One GPS L1 C/A signal of one satellite at one epoch of one receiver."""
+    """One signal of one satellite at one epoch of one receiver.
 
-    prn: int                               # GPS PRN 1..32
+    The satellite is ``system`` + ``prn`` (RINEX 3 naming, :attr:`sv`); the signal is the RINEX 3
+    band + attribute code (``core.gnss.signals``: G "1C"; E "1C"/"1X"/"1B"; C "2I" for B1I, in
+    every RINEX version, or "1P"/"1D"/"1X" for B1C; J "1C"; R "1C"). Its carrier and wavelength
+    come from ``core.gnss.signals.wavelength_m(system, signal, glonass_k)``.
+    """
+
+    prn: int                               # number within the system: G 1-32, E 1-36, C 1-63,
+    #                                        J 1-10 (RINEX J01 = QZSS PRN 193), R slot 1-24
     pseudorange_m: float = NAN
     carrier_phase_cyc: float = NAN         # RINEX sign convention (see module docstring)
     doppler_hz: float = NAN                # positive when approaching
@@ -36,11 +43,24 @@ class SatObservation:
     pr_std_m: float = NAN
     cp_std_cyc: float = NAN
     doppler_std_hz: float = NAN
+    system: str = "G"                      # RINEX 3 letter: G GPS, E Galileo, C BeiDou, J QZSS, R GLONASS
+    signal: str = "1C"                     # RINEX 3 band + attribute (class docstring)
+    glonass_k: int | None = None           # GLONASS frequency channel -7..+6 (RAWX freqId - 7), else None
+
+    @property
+    def sv(self) -> str:
+        """The satellite's name, the key used everywhere: letter + two digits ("G05", "E11")."""
+        return f"{self.system}{self.prn:02d}"
 
 
 @dataclass(frozen=True, slots=True)
 class GnssEpoch:
-    """All GPS L1 C/A observations of one receiver at one measurement instant."""
+    """The observations of one receiver at one measurement instant, every system.
+
+    ``sats`` holds at most one observation per satellite (:attr:`SatObservation.sv` unique): the
+    driver keeps the first signal of ``core.gnss.signals.PREFERRED_SIGNALS`` it has for it. The
+    time tag is GPS time whatever the systems (u-blox rcvTow, RINEX GPS time).
+    """
 
     receiver_id: str                       # "a" (master) or "b" (slave), or a RINEX marker
     gps_week: int                          # full GPS week number (no 1024 roll-over)
@@ -49,24 +69,42 @@ class GnssEpoch:
     sats: tuple[SatObservation, ...] = ()
     clock_reset: bool = False              # receiver applied a clock jump at this epoch
 
-    def sat(self, prn: int) -> SatObservation | None:
+    def sat(self, sv: str) -> SatObservation | None:
+        """The observation of satellite ``sv`` ("G05"), or None."""
         for s in self.sats:
-            if s.prn == prn:
+            if s.sv == sv:
                 return s
         return None
 
+    def count_by_system(self) -> dict[str, int]:
+        """Observations per system letter, e.g. {"G": 11, "E": 7}."""
+        out: dict[str, int] = {}
+        for s in self.sats:
+            out[s.system] = out.get(s.system, 0) + 1
+        return out
+
 
 @dataclass(frozen=True, slots=True)
-class GpsEphemeris:
-    """GPS LNAV broadcast ephemeris (IS-GPS-200 subframes 1-3), SI units, angles in radians."""
+class KeplerEphemeris:
+    """Broadcast Keplerian ephemeris of one satellite, SI units, angles in radians.
 
-    prn: int
+    One type for GPS and QZSS LNAV (IS-GPS-200, IS-QZSS-PNT), Galileo I/NAV (OS SIS ICD) and
+    BeiDou D1/D2 (BDS-SIS-ICD-B1I), and for the CNAV-type messages (BeiDou B-CNAV1) through
+    ``a_dot_mps`` / ``delta_n_dot_rps2`` (zero for the legacy messages). Times are GPS time,
+    converted by the driver: ``week`` is the full GPS week of toe, ``toe_s`` / ``toc_s`` GPS
+    seconds relative to that week (Galileo: GST week + 1024, GST seconds = GPS seconds;
+    BeiDou: BDT + 14 s, BDT week + 1356). The orbit code (``core.gnss.orbit``) applies each
+    system's own constants and the BeiDou GEO rotation.
+    """
+
+    prn: int                               # number within the system (SatObservation.prn)
     week: int                              # full GPS week of toe
-    toe_s: float                           # ephemeris reference time of week, s
-    toc_s: float                           # clock reference time of week, s
-    iode: int
-    iodc: int
-    sqrt_a_sqrtm: float                    # sqrt of semi-major axis, sqrt(m)
+    toe_s: float                           # ephemeris reference time, GPS seconds of week
+    toc_s: float                           # clock reference time, GPS s relative to ``week``
+    iode: int                              # issue of data: GPS/QZSS IODE, Galileo IODnav,
+    #                                        BeiDou AODE (D1/D2) or IODE (B-CNAV1)
+    iodc: int                              # GPS/QZSS IODC, Galileo IODnav, BeiDou AODC or IODC
+    sqrt_a_sqrtm: float                    # sqrt of semi-major axis, sqrt(m) (CNAV: of A at toe)
     e: float                               # eccentricity
     i0_rad: float
     omega0_rad: float                      # longitude of ascending node at weekly epoch
@@ -84,11 +122,29 @@ class GpsEphemeris:
     af0_s: float
     af1_sps: float
     af2_sps2: float
-    tgd_s: float
-    ura_index: int = 0
-    health: int = 0                        # 6-bit SV health, 0 = all signals OK
-    fit_interval_flag: int = 0
+    tgd_s: float                           # group delay the L1-band user subtracts: GPS/QZSS
+    #                                        TGD, Galileo BGD(E1,E5b), BeiDou TGD1 (B1I) or
+    #                                        TGD_B1Cp (B-CNAV1)
+    ura_index: int = 0                     # GPS/QZSS URA index, Galileo SISA index, BeiDou URAI
+    health: int = 0                        # as broadcast: GPS/QZSS 6-bit SV health; Galileo in the
+    #                                        RINEX packing (bit 0 E1-B DVS, bits 1-2 E1-B HS, 3 E5a
+    #                                        DVS, 4-5 E5a HS, 6 E5b DVS, 7-8 E5b HS); BeiDou SatH1
+    fit_interval_flag: int = 0             # GPS/QZSS LNAV fit-interval flag (0 elsewhere)
     t_rx_ns: int = 0                       # host monotonic time the last subframe arrived
+    system: str = "G"                      # G, E, C or J
+    tgd2_s: float = 0.0                    # the second broadcast group delay: Galileo BGD(E1,E5a),
+    #                                        BeiDou TGD2 (B2I); 0 where there is none
+    a_dot_mps: float = 0.0                 # CNAV-type: rate of the semi-major axis, m/s
+    delta_n_dot_rps2: float = 0.0          # CNAV-type: rate of the mean motion difference, rad/s^2
+
+    @property
+    def sv(self) -> str:
+        return f"{self.system}{self.prn:02d}"
+
+
+# The LNAV decoders of drivers/gnss/ubx still use the GPS-only name; they move to
+# KeplerEphemeris when that package's rewrite has landed on main. Nothing else may use it.
+GpsEphemeris = KeplerEphemeris
 
 
 @dataclass(frozen=True, slots=True)

@@ -35,7 +35,7 @@ import numpy as np
 from core.aiding_switch import AidingSwitch
 from core.attitude import FUSE_YAW
 from core.constants import SECONDS_PER_WEEK
-from core.frames import GnssEpoch, GpsEphemeris
+from core.frames import GnssEpoch, KeplerEphemeris
 from core.gnss.engine import GnssEngine
 from core.gnss.ephemeris_state import SavedEphemerides
 from core.gnss.fix_records import AttitudeHint, FixEvent
@@ -135,7 +135,7 @@ class Fusion:
     def on_gnss(self, frame, t_rx_ns: int) -> None:
         if self.link is None:
             return
-        if isinstance(frame, GpsEphemeris):
+        if isinstance(frame, KeplerEphemeris):
             self._ephemerides.add(frame)
         elif self._ephemerides.restored and isinstance(frame, GnssEpoch):
             self._submit_restored(frame, t_rx_ns)
@@ -241,7 +241,7 @@ class Fusion:
     # -- what survives a restart (service.state_store)
     def persistent_state(self) -> dict:
         """The aiding switch's state plus ``ephemerides``: the broadcast ephemerides seen (at
-        most two per PRN), GpsEphemeris fields without ``t_rx_ns``, so that a restart within
+        most two per PRN), KeplerEphemeris fields without ``t_rx_ns``, so that a restart within
         their fit interval has orbits at its first epoch instead of after 18-30 s of subframes."""
         state = self.switch.persistent_state(self.att)
         state["ephemerides"] = self._ephemerides.saved()

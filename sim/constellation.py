@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from core.constants import C_MPS, OMEGA_E_RPS, SECONDS_PER_WEEK
-from core.frames import GpsEphemeris, KlobucharIono
+from core.frames import KeplerEphemeris, KlobucharIono
 from core.gnss.orbit import EphemerisStore, sagnac_rotate, sat_state
 from core.params import check
 from drivers.gnss.rinex import read_nav
@@ -55,7 +55,7 @@ class Obstruction:
 class Constellation:
     """The ephemerides of a navigation file and the visibility rule of a site."""
 
-    def __init__(self, ephemerides: list[GpsEphemeris], iono: KlobucharIono | None,
+    def __init__(self, ephemerides: list[KeplerEphemeris], iono: KlobucharIono | None,
                  elevation_mask_deg: float = 10.0, obstructions: tuple[Obstruction, ...] = ()):
         self.store = EphemerisStore(keep_per_prn=64)
         for e in ephemerides:
@@ -73,7 +73,7 @@ class Constellation:
     def prns(self) -> list[int]:
         return self.store.prns()
 
-    def ephemeris(self, prn: int, week: int, tow_s: float) -> GpsEphemeris | None:
+    def ephemeris(self, prn: int, week: int, tow_s: float) -> KeplerEphemeris | None:
         return self.store.select(prn, week, tow_s)
 
     def visible(self, az_rad: float, el_rad: float) -> bool:
@@ -100,7 +100,7 @@ class SatTrack:
     < 0.05 mm), then each antenna's light time is solved on that expansion.
     """
 
-    def __init__(self, eph: GpsEphemeris, week: int, tow_ref_s: float):
+    def __init__(self, eph: KeplerEphemeris, week: int, tow_ref_s: float):
         st = sat_state(eph, week, tow_ref_s)
         self.eph = eph
         self.tow_ref_s = tow_ref_s

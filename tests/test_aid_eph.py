@@ -6,7 +6,7 @@ daemon's saved state.
   numbered), the parity bits dropped, and the SI values computed here from the integers and
   the scale factors -- not with drivers.gnss.lnav's word/bit helpers;
 * against the LNAV decoder: the same ephemeris broadcast as SFRBX subframes and answered as
-  AID-EPH decodes to the same GpsEphemeris, and AID-EPH's data words are the broadcast words'
+  AID-EPH decodes to the same KeplerEphemeris, and AID-EPH's data words are the broadcast words'
   24 data bits (pyubx2 1.4.0 is the independent reader of the frame);
 * the u-blox 8 configuration polls after its commands; u-blox 9 does not;
 * the simulated u-blox 8 answers the poll with its current ephemerides.
@@ -20,7 +20,7 @@ import math
 import pytest
 from pyubx2 import UBXReader
 
-from core.frames import GpsEphemeris
+from core.frames import KeplerEphemeris
 from drivers.gnss import ubx
 from drivers.gnss.lnav import LnavAssembler, encode_subframes
 
@@ -213,7 +213,7 @@ def test_simulated_u_blox_8_answers_the_poll_with_its_ephemerides():
         for f in parsers["gnss_a"].feed(ev.data, ev.t_ns):
             if isinstance(f, ubx.UbxAck):
                 acks.append(f)
-            elif isinstance(f, GpsEphemeris):
+            elif isinstance(f, KeplerEphemeris):
                 (from_aid if ev.data[2:4] == b"\x0b\x31" else from_sfrbx).setdefault(f.prn, f)
         if not polled and ev.t_ns > 2e9:
             polled = True

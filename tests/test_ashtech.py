@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from core.constants import C_MPS
-from core.frames import GnssEpoch, GpsEphemeris, ReceiverPosition, SatObservation
+from core.frames import GnssEpoch, KeplerEphemeris, ReceiverPosition, SatObservation
 from drivers.gnss import ashtech as A
 from drivers.gnss import lnav
 from drivers.parser import REQUIRED_COUNTERS, FrameParser
@@ -22,7 +22,7 @@ WEEK = 2381
 SFRBX = Path(__file__).parent / "data" / "ubx_f9p_walk" / "gnss_1730_gps_l1_sfrbx.ubx"
 
 
-def real_ephemeris(prn: int = 32) -> GpsEphemeris:
+def real_ephemeris(prn: int = 32) -> KeplerEphemeris:
     raw = SFRBX.read_bytes()
     asm = lnav.LnavAssembler()
     for k in range(0, len(raw), 56):
@@ -197,7 +197,7 @@ def test_no_epoch_before_a_time_anchor_and_sequence_wrap():
     assert [type(f) for f in p.feed(pbn + mca[1])] == [ReceiverPosition]      # still no week
     snv = A.encode_snv(A.snv_from_ephemeris(real_ephemeris(), 408630.0))
     out = p.feed(snv)                                    # the week: both held epochs come out
-    assert [type(f) for f in out] == [GpsEphemeris, GnssEpoch, GnssEpoch]
+    assert [type(f) for f in out] == [KeplerEphemeris, GnssEpoch, GnssEpoch]
     assert [(e.gps_week, e.tow_s) for e in out[1:]] == [(WEEK, 408640.0), (WEEK, 408641.0)]
     assert p.counters["mca_no_time"] == 0
     p = A.AshtechParser("a")

@@ -58,7 +58,7 @@ def test_error_free_dd_satisfies_eq1_despite_clock_offsets(world):
     # without the Doppler alignment the same DDs are off by a large part of a cycle
     raw = []
     for p in dd.prns + (dd.ref_prn,):
-        raw.append(ea.sat(p).carrier_phase_cyc - eb.sat(p).carrier_phase_cyc)
+        raw.append(ea.sat(f"G{p:02d}").carrier_phase_cyc - eb.sat(f"G{p:02d}").carrier_phase_cyc)
     raw = np.array(raw[:-1]) - raw[-1]
     miss = raw - dd.h_cyc_per_m @ R_ENU - true_dd_int(dd, amb_a, amb_b)
     assert np.max(np.abs(miss)) > 0.3

@@ -54,3 +54,16 @@ def test_fusion_saves_and_restores_the_ephemerides():
     f4 = _fusion()
     assert "1 saved ephemerides ignored" in f4.restore_persistent_state(dict(state, ephemerides=7))
     assert f4.restore_persistent_state({k: v for k, v in state.items() if k != "ephemerides"}) == ""
+
+
+def test_a_state_file_of_the_gps_only_era_still_loads():
+    """Saved entries without ``system`` (and the fields added with it) load as GPS; an unknown
+    system letter is ignored like any malformed entry."""
+    e = _sim_ephemeris()[0]
+    new = {k: v for k, v in dataclasses.asdict(e).items() if k != "t_rx_ns"}
+    old = {k: v for k, v in new.items() if k not in ("system", "tgd2_s", "a_dot_mps", "delta_n_dot_rps2")}
+    f = _fusion()
+    why = f.restore_persistent_state({"ephemerides": [old, dict(new, system="E"), dict(new, system="R")]})
+    assert why.endswith("; 1 saved ephemerides ignored (bad fields)")
+    assert [(r.system, r.prn) for r in f._ephemerides.restored] == [("G", e.prn), ("E", e.prn)]
+    assert f._ephemerides.restored[0] == dataclasses.replace(e, t_rx_ns=0)

@@ -15,7 +15,7 @@ import time
 import tty
 from pathlib import Path
 
-from core.frames import GnssEpoch, GpsEphemeris, ReceiverPosition, SatObservation
+from core.frames import GnssEpoch, KeplerEphemeris, ReceiverPosition, SatObservation
 from drivers.gnss import ashtech, lnav, ubx
 from procs import Subscription, sigterm
 
@@ -26,7 +26,7 @@ SFRBX = Path(__file__).parent / "data" / "ubx_f9p_walk" / "gnss_1730_gps_l1_sfrb
 def _ephemerides():
     """The real excerpt's ephemerides, through the UBX parser (the excerpt has no RAWX)."""
     return [f for f in ubx.UbxParser("a", week_hint=WEEK).feed(SFRBX.read_bytes())
-            if isinstance(f, GpsEphemeris)]
+            if isinstance(f, KeplerEphemeris)]
 
 
 def _epoch(k: int) -> GnssEpoch:

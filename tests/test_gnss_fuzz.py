@@ -17,7 +17,7 @@ from __future__ import annotations
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from core.frames import GnssEpoch, GpsEphemeris, ReceiverPosition, SatObservation
+from core.frames import GnssEpoch, KeplerEphemeris, ReceiverPosition, SatObservation
 from drivers.gnss import ashtech as A
 from drivers.gnss import lnav, ubx
 
@@ -59,7 +59,7 @@ def good_frame(kind: str, k: int) -> tuple[bytes, str, tuple]:
         return ubx.encode_nav_pvt(ubx.nav_pvt_from_position(pos, WEEK)), "ubx", ("pos", tow)
     if kind == "subframes":                     # a complete, new set: one ephemeris
         prn, iode = 1 + k % 32, k % 256
-        eph = GpsEphemeris(**{**{f: getattr(EPH, f) for f in EPH.__slots__}, "prn": prn,
+        eph = KeplerEphemeris(**{**{f: getattr(EPH, f) for f in EPH.__slots__}, "prn": prn,
                               "iode": iode, "iodc": iode})
         words = lnav.encode_subframes(eph, T0 - T0 % 30)
         return b"".join(ubx.encode_sfrbx(ubx.SfrbxRaw(0, prn, 0, 0, 3, 2, tuple(w))) for w in words), \
@@ -71,7 +71,7 @@ def good_frame(kind: str, k: int) -> tuple[bytes, str, tuple]:
         pos = ReceiverPosition("a", tow, (1.2e6, -4.7e6, 4.1e6), 3.0)
         return A.encode_pbn(A.pbn_from_position(pos)), "ashtech", ("pos", tow)
     if kind == "snv":
-        eph = GpsEphemeris(**{**{f: getattr(EPH, f) for f in EPH.__slots__}, "prn": 1 + k % 32,
+        eph = KeplerEphemeris(**{**{f: getattr(EPH, f) for f in EPH.__slots__}, "prn": 1 + k % 32,
                               "iode": k % 256, "iodc": k % 256})
         return A.encode_snv(A.snv_from_ephemeris(eph, T0)), "ashtech", ("eph", eph.prn, eph.iode)
     assert kind == "reply"
@@ -125,7 +125,7 @@ def key(frame) -> tuple:
         return ("epoch", frame.tow_s)
     if isinstance(frame, ReceiverPosition):
         return ("pos", frame.tow_s)
-    if isinstance(frame, GpsEphemeris):
+    if isinstance(frame, KeplerEphemeris):
         return ("eph", frame.prn, frame.iode)
     return ("?", type(frame).__name__)
 

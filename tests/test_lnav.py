@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from core.constants import C_MPS, PI_GPS
-from core.frames import GnssEpoch, GpsEphemeris, ReceiverPosition
+from core.frames import GnssEpoch, KeplerEphemeris, ReceiverPosition
 from drivers.gnss import lnav
 from drivers.gnss.ubx import UbxParser, decode_sfrbx
 
@@ -32,7 +32,7 @@ def real_subframes() -> list[tuple[int, list[int]]]:
     return out
 
 
-def real_ephemerides() -> dict[int, GpsEphemeris]:
+def real_ephemerides() -> dict[int, KeplerEphemeris]:
     asm = lnav.LnavAssembler()
     ephs = {}
     for prn, words in real_subframes():

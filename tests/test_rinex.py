@@ -35,7 +35,7 @@ def test_septentrio_pair_structure(base):
         assert np.all(np.diff([e.t_rx_ns for e in obs.epochs]) == 1_000_000_000)
     assert base.approx_ecef_m == (-3817680.727, 3562839.5216, 3650159.2407)
     assert {e.receiver_id for e in base.epochs} == {"a"}
-    g05 = base.epochs[0].sat(5)          # first G05 line of base.obs, read by eye
+    g05 = base.epochs[0].sat("G05")          # first G05 line of base.obs, read by eye
     assert (g05.pseudorange_m, g05.carrier_phase_cyc, g05.doppler_hz, g05.cn0_dbhz) == (
         20437584.735, 107400233.901, 39.609, 47.031)
     assert g05.pr_valid and g05.cp_valid and not g05.slip and g05.half_cycle_resolved
@@ -141,7 +141,7 @@ def test_rinex2_obs(tmp_path):
     e0, e1 = obs.epochs
     assert (e0.gps_week, e0.tow_s, e1.tow_s) == (2320, 116400.0, 116402.0)
     assert [s.prn for s in e0.sats] == [5, 11]
-    g11 = e0.sat(11)
+    g11 = e0.sat("G11")
     assert g11.pseudorange_m == 2.0e7 + 2 and g11.carrier_phase_cyc == 1.0e8 + 2 and g11.slip
     assert g11.doppler_hz == -200.0 and g11.cn0_dbhz == 45.0
     assert not e1.sats[0].cp_valid and e1.sats[0].pr_valid

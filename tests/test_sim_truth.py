@@ -9,7 +9,7 @@ import argparse
 import numpy as np
 
 from core.gnss.dd import DdBuilder, DdParams, pair_epochs
-from core.frames import GnssEpoch, GpsEphemeris
+from core.frames import GnssEpoch, KeplerEphemeris
 from core.gnss.orbit import EphemerisStore
 from drivers.recording import RecordingReader
 from drivers.gnss.ubx import UbxParser
@@ -51,7 +51,7 @@ def test_truth_matches_the_recording(tmp_path):
             for f in parsers[rec.port].feed(rec.data, rec.t_ns):
                 if isinstance(f, GnssEpoch):
                     epochs[rec.port].append(f)
-                elif isinstance(f, GpsEphemeris):
+                elif isinstance(f, KeplerEphemeris):
                     store.add(f)
     # the recording's time axis is the truth file's: the first receiver bytes come ~50 ms in
     assert 0 < first_ns - truth.header["t_mono_ns"] < 200_000_000

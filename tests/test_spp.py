@@ -132,7 +132,7 @@ def test_ublox_walk_agrees_with_nav_pvt():
     the log carries no Klobuchar page, so the solution is exactly determined (no redundancy, no
     ionosphere): NAV-PVT (RTK-fixed per gnss_1730_sf.pos) is met to 10-14 m, not 10 m
     (docs/gnss-core.md). The bound here is what 4 satellites without ionosphere allow."""
-    from core.frames import GpsEphemeris, ReceiverPosition
+    from core.frames import KeplerEphemeris, ReceiverPosition
     from drivers.gnss.ubx import UbxParser
     parser = UbxParser("a")
     data = open(UBX_LOG, "rb").read()
@@ -143,7 +143,7 @@ def test_ublox_walk_agrees_with_nav_pvt():
     pvts = {round(f.tow_s, 2): f for f in frames if isinstance(f, ReceiverPosition)}
     store = EphemerisStore()
     for f in frames:
-        if isinstance(f, GpsEphemeris):
+        if isinstance(f, KeplerEphemeris):
             store.add(f)
     assert store.prns() == [10, 23, 27, 32]
     errs = []

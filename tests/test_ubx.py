@@ -157,7 +157,7 @@ def test_rawx_encoder_agrees_with_pyubx2_decoding():
     assert (msg.prMes_01, msg.doMes_01, msg.locktime_01, msg.cno_01) == (2.2e7, -1000.0, 5000, 40)
     ep = ubx.UbxParser("b").feed(frame)[0]
     assert ep.receiver_id == "b" and ep.clock_reset and [s.prn for s in ep.sats] == [5, 9]
-    s9 = ep.sat(9)
+    s9 = ep.sat("G09")
     assert not s9.cp_valid and math.isnan(s9.carrier_phase_cyc) and math.isnan(s9.cp_std_cyc)
 
 
@@ -193,7 +193,10 @@ def test_epoch_round_trip_through_rawx():
     for a, b in zip(got.sats, ep.sats):
         for f in dataclasses.fields(SatObservation):
             x, y = getattr(a, f.name), getattr(b, f.name)
-            assert x == pytest.approx(y, rel=1e-12, nan_ok=True), f.name
+            if isinstance(y, float):
+                assert x == pytest.approx(y, rel=1e-12, nan_ok=True), f.name
+            else:
+                assert x == y, f.name
 
 
 def test_nav_pvt_round_trip_and_no_fix():
@@ -224,17 +227,17 @@ def test_slip_from_lock_time():
     def sats(tow, *m):
         return p.feed(_rawx(tow, *m))[0]
 
-    assert not sats(10.0, _meas(locktime_ms=5000)).sat(5).slip          # first valid phase
-    assert not sats(11.0, _meas(locktime_ms=6000)).sat(5).slip          # continuous lock
-    assert sats(12.0, _meas(locktime_ms=400)).sat(5).slip               # counter restarted
-    assert not sats(13.0, _meas(locktime_ms=1400)).sat(5).slip
+    assert not sats(10.0, _meas(locktime_ms=5000)).sat("G05").slip          # first valid phase
+    assert not sats(11.0, _meas(locktime_ms=6000)).sat("G05").slip          # continuous lock
+    assert sats(12.0, _meas(locktime_ms=400)).sat("G05").slip               # counter restarted
+    assert not sats(13.0, _meas(locktime_ms=1400)).sat("G05").slip
     sats(14.0, _meas(trk_stat=0x01, locktime_ms=0))                     # phase invalid for a while
-    assert sats(16.0, _meas(locktime_ms=900)).sat(5).slip               # lock younger than the gap
-    assert not sats(17.0, _meas(locktime_ms=64500)).sat(5).slip
-    assert not sats(18.0, _meas(locktime_ms=64500)).sat(5).slip         # saturated, 1 s apart
-    assert sats(100.0, _meas(locktime_ms=64500)).sat(5).slip            # saturated, 82 s gap: unknown
-    assert sats(101.0, _meas(locktime_ms=64500, trk_stat=0x0F)).sat(5).slip   # half cycle subtracted
-    assert not sats(102.0, _meas(locktime_ms=64500, trk_stat=0x0F)).sat(5).slip
+    assert sats(16.0, _meas(locktime_ms=900)).sat("G05").slip               # lock younger than the gap
+    assert not sats(17.0, _meas(locktime_ms=64500)).sat("G05").slip
+    assert not sats(18.0, _meas(locktime_ms=64500)).sat("G05").slip         # saturated, 1 s apart
+    assert sats(100.0, _meas(locktime_ms=64500)).sat("G05").slip            # saturated, 82 s gap: unknown
+    assert sats(101.0, _meas(locktime_ms=64500, trk_stat=0x0F)).sat("G05").slip   # half cycle subtracted
+    assert not sats(102.0, _meas(locktime_ms=64500, trk_stat=0x0F)).sat("G05").slip
     assert p.counters["slips"] == 4
 
 

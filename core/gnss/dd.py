@@ -250,7 +250,7 @@ class DdBuilder:
         mask = math.radians(p.elevation_mask_deg)
         cand = {}
         for sa in epoch_a.sats:
-            sb = epoch_b.sat(sa.prn)
+            sb = epoch_b.sat(sa.sv)
             if sb is None or sa.prn not in spp_a.el_rad:
                 continue
             if not (sa.cp_valid and sb.cp_valid and sa.pr_valid and sb.pr_valid):

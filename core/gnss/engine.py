@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections import deque
 
 from core.constants import SECONDS_PER_WEEK
-from core.frames import GnssEpoch, GpsEphemeris, KlobucharIono
+from core.frames import GnssEpoch, KeplerEphemeris, KlobucharIono
 from core.geodesy import ecef_to_geodetic
 from core.gnss.dd import DdBuilder, DdParams
 from core.gnss.fix_records import AttitudeHint, FixEvent
@@ -42,7 +42,7 @@ class GnssFrontEnd:
 
     def on_frame(self, frame, hint: AttitudeHint | None = None) -> list:
         c = self.counters
-        if isinstance(frame, GpsEphemeris):
+        if isinstance(frame, KeplerEphemeris):
             c["ephemerides"] += self.store.add(frame)
             return []
         if isinstance(frame, KlobucharIono):

@@ -27,7 +27,7 @@ import numpy as np
 
 from core.constants import (C_MPS, F_REL_S_PER_SQRT_M, GM_WGS84_M3PS2, OMEGA_E_RPS,
                             SECONDS_PER_WEEK)
-from core.frames import GpsEphemeris
+from core.frames import KeplerEphemeris
 
 __all__ = [
     "SatState",
@@ -65,7 +65,7 @@ def _kepler(m_rad: float, e: float) -> float:
     return ek
 
 
-def sat_state(eph: GpsEphemeris, week: int, tow_s: float) -> SatState:
+def sat_state(eph: KeplerEphemeris, week: int, tow_s: float) -> SatState:
     """Position, velocity and clock of ``eph``'s satellite at GPS time (week, tow_s).
 
     IS-GPS-200 Table 20-IV (orbit) and 20.3.3.3.3 (clock, relativity, TGD).
@@ -125,7 +125,7 @@ def _norm_time(week: int, tow_s: float) -> tuple[int, float]:
     return week + int(shift), tow_s - shift * SECONDS_PER_WEEK
 
 
-def sat_state_at_transmit(eph: GpsEphemeris, week: int, tow_rx_s: float,
+def sat_state_at_transmit(eph: KeplerEphemeris, week: int, tow_rx_s: float,
                           pseudorange_m: float) -> SatState:
     """Satellite state at the transmit time of a signal received at receiver time tow_rx_s.
 
@@ -178,7 +178,7 @@ _SQRT_A_RANGE = (4800.0, 5500.0)
 _E_MAX = 0.1
 
 
-def fit_half_window_s(eph: GpsEphemeris) -> float:
+def fit_half_window_s(eph: KeplerEphemeris) -> float:
     """Half of the curve-fit interval: 2 h for fit flag 0 (4 h fit), else 3 h (>= 6 h fit)."""
     return 7200.0 if eph.fit_interval_flag == 0 else 10800.0
 
@@ -196,11 +196,11 @@ class EphemerisStore:
 
     def __init__(self, keep_per_prn: int = 8):
         self.keep_per_prn = keep_per_prn
-        self._by_prn: dict[int, list[GpsEphemeris]] = {}
+        self._by_prn: dict[int, list[KeplerEphemeris]] = {}
         self.rejected: dict[str, int] = {"unhealthy": 0, "implausible": 0, "duplicate": 0}
         self.iono = None                     # core.frames.KlobucharIono, set by the feeder
 
-    def add(self, eph: GpsEphemeris) -> bool:
+    def add(self, eph: KeplerEphemeris) -> bool:
         """Store ``eph``; returns False (and counts why) if it is not stored."""
         if eph.health != 0:
             self.rejected["unhealthy"] += 1
@@ -226,10 +226,10 @@ class EphemerisStore:
     def prns(self) -> list[int]:
         return sorted(self._by_prn)
 
-    def all(self, prn: int) -> list[GpsEphemeris]:
+    def all(self, prn: int) -> list[KeplerEphemeris]:
         return list(self._by_prn.get(prn, ()))
 
-    def select(self, prn: int, week: int, tow_s: float) -> GpsEphemeris | None:
+    def select(self, prn: int, week: int, tow_s: float) -> KeplerEphemeris | None:
         best, best_dt = None, math.inf
         for eph in self._by_prn.get(prn, ()):
             dt = abs((week - eph.week) * SECONDS_PER_WEEK + (tow_s - eph.toe_s))

@@ -41,7 +41,7 @@ UNVERIFIED), ``cp_valid`` = not warning bit 3 (mask 0x04, "carrier phase questio
 lock / loss-of-lock counter reset), ``half_cycle_resolved`` = polarity_known == 5. Records
 with goodbad == 0 (no measurement) are left out. No lock time, no standard deviations (NaN).
 
-SNV -> GpsEphemeris (angles in semicircles on the wire, times in s; prnnum is PRN - 1);
+SNV -> KeplerEphemeris (angles in semicircles on the wire, times in s; prnnum is PRN - 1);
 PBN -> ReceiverPosition (ECEF, clock offset in m).
 """
 
@@ -56,7 +56,7 @@ from operator import xor
 from typing import Any, Callable
 
 from core.constants import C_MPS, PI_GPS, SECONDS_PER_WEEK
-from core.frames import GnssEpoch, GpsEphemeris, ReceiverPosition, SatObservation
+from core.frames import GnssEpoch, KeplerEphemeris, ReceiverPosition, SatObservation
 from drivers.gnss import nmea_scan
 from drivers.gnss.replies import CONFIG_COUNTERS, ReplyQueue, send_with_reply, start_configuration
 from drivers.gnss.lnav import resolve_week, toe_week, transmission_week
@@ -270,7 +270,7 @@ def mca_records_from_epoch(epoch: GnssEpoch, el_az_deg: dict[int, tuple[float, f
     return out
 
 
-def snv_from_ephemeris(eph: GpsEphemeris, tow_s: float) -> SnvRaw:
+def snv_from_ephemeris(eph: KeplerEphemeris, tow_s: float) -> SnvRaw:
     """The SNV record of ``eph`` as sent at GPS time of week ``tow_s`` (wn = that time's week)."""
     sc = PI_GPS
     return SnvRaw(
@@ -284,12 +284,12 @@ def snv_from_ephemeris(eph: GpsEphemeris, tow_s: float) -> SnvRaw:
         ura=eph.ura_index, health=eph.health, fit=eph.fit_interval_flag, prn_minus_1=eph.prn - 1)
 
 
-def ephemeris_from_snv(r: SnvRaw, week_hint: int | None = None, t_rx_ns: int = 0) -> GpsEphemeris:
+def ephemeris_from_snv(r: SnvRaw, week_hint: int | None = None, t_rx_ns: int = 0) -> KeplerEphemeris:
     """SI ephemeris from SNV; a week below 1024 is taken as a 10-bit week (resolved near
     ``week_hint``, else in the 2019-2038 era)."""
     wn = r.wn if r.wn >= 1024 else resolve_week(r.wn, week_hint)
     sc = PI_GPS
-    return GpsEphemeris(
+    return KeplerEphemeris(
         prn=r.prn_minus_1 + 1, week=toe_week(wn, r.toe_s, r.tow_s), toe_s=float(r.toe_s),
         toc_s=float(r.toc_s), iode=r.iode, iodc=r.iodc, sqrt_a_sqrtm=r.sqrt_a, e=r.e,
         i0_rad=r.i0_sc * sc, omega0_rad=r.omega0_sc * sc, omega_rad=r.omega_sc * sc,

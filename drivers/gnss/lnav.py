@@ -1,4 +1,4 @@
-"""GPS LNAV (L1 C/A) navigation message: subframes 1-3 <-> :class:`core.frames.GpsEphemeris`.
+"""GPS LNAV (L1 C/A) navigation message: subframes 1-3 <-> :class:`core.frames.KeplerEphemeris`.
 
 Facts: IS-GPS-200 20.3.2 (word and subframe structure), 20.3.3.3 / 20.3.3.4 (subframe 1-3
 fields, Tables 20-I/20-III scale factors) and Table 20-XIV (parity); the u-blox packing is in
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from core.constants import PI_GPS, SECONDS_PER_WEEK
-from core.frames import GpsEphemeris
+from core.frames import KeplerEphemeris
 
 PREAMBLE = 0x8B
 WORDS = 10
@@ -333,14 +333,14 @@ def transmission_week(week_toe: int, toe_s: float, tow_tx_s: float) -> int:
 
 def ephemeris_from_subframes(sf1: Subframe1, sf2: Subframe2, sf3: Subframe3, prn: int,
                              tow_tx_s: float, ref_week: int | None = None,
-                             t_rx_ns: int = 0) -> GpsEphemeris:
+                             t_rx_ns: int = 0) -> KeplerEphemeris:
     """SI ephemeris from raw subframes 1-3 (IS-GPS-200 Tables 20-I and 20-III scale factors).
 
     ``tow_tx_s`` is the transmission time of subframe 1 (for the toe week crossover).
     """
     toe_s = sf2.toe * 16.0
     week = toe_week(resolve_week(sf1.wn, ref_week), toe_s, tow_tx_s)
-    return GpsEphemeris(
+    return KeplerEphemeris(
         prn=prn, week=week, toe_s=toe_s, toc_s=sf1.toc * 16.0, iode=sf2.iode, iodc=sf1.iodc,
         sqrt_a_sqrtm=sf2.sqrt_a * 2.0 ** -19, e=sf2.e * 2.0 ** -33,
         i0_rad=sf3.i0 * 2.0 ** -31 * PI_GPS, omega0_rad=sf3.omega0 * 2.0 ** -31 * PI_GPS,
@@ -355,7 +355,7 @@ def ephemeris_from_subframes(sf1: Subframe1, sf2: Subframe2, sf3: Subframe3, prn
         fit_interval_flag=sf2.fit, t_rx_ns=t_rx_ns)
 
 
-def subframes_from_ephemeris(eph: GpsEphemeris, week_tx: int) -> tuple[Subframe1, Subframe2, Subframe3]:
+def subframes_from_ephemeris(eph: KeplerEphemeris, week_tx: int) -> tuple[Subframe1, Subframe2, Subframe3]:
     """Raw subframes 1-3 of ``eph`` (values rounded to the broadcast LSB; ValueError if out of range)."""
     def q(value: float, lsb: float) -> int:
         return int(round(value / lsb))
@@ -378,7 +378,7 @@ def subframes_from_ephemeris(eph: GpsEphemeris, week_tx: int) -> tuple[Subframe1
     return sf1, sf2, sf3
 
 
-def encode_subframes(eph: GpsEphemeris, tow_s: float) -> list[list[int]]:
+def encode_subframes(eph: KeplerEphemeris, tow_s: float) -> list[list[int]]:
     """Subframes 1, 2, 3 of ``eph`` as 3 x 10 u-blox SFRBX words with correct parity.
 
     ``tow_s`` is the GPS time of week at which subframe 1 starts (a multiple of 6 s); subframes
@@ -395,7 +395,7 @@ def encode_subframes(eph: GpsEphemeris, tow_s: float) -> list[list[int]]:
             for k, body in zip((1, 2, 3), bodies)]
 
 
-def data_words(eph: GpsEphemeris, tow_count: int = 0) -> tuple[int, list[list[int]]]:
+def data_words(eph: KeplerEphemeris, tow_count: int = 0) -> tuple[int, list[list[int]]]:
     """The parity-free form of subframes 1-3 (u-blox AID-EPH, :mod:`drivers.gnss.ubx`): the 24 data
     bits of the HOW of subframe 1 (TOW count ``tow_count``) and of words 3..10 of each subframe.
 
@@ -408,7 +408,7 @@ def data_words(eph: GpsEphemeris, tow_count: int = 0) -> tuple[int, list[list[in
 
 
 def ephemeris_from_data_words(prn: int, words: Sequence[Sequence[int]], ref_week: int | None = None,
-                              t_rx_ns: int = 0) -> GpsEphemeris:
+                              t_rx_ns: int = 0) -> KeplerEphemeris:
     """Ephemeris from the 24 data bits of words 3..10 of subframes 1, 2, 3 (parity removed, as
     u-blox AID-EPH sends them; bits above 23 are ignored). Inverse of :func:`data_words`.
 
@@ -455,7 +455,7 @@ class LnavAssembler:
                          "ephemerides": 0, "eph_repeats": 0}
 
     def push(self, prn: int, dwrds: Sequence[int], ref_week: int | None = None,
-             t_rx_ns: int = 0) -> GpsEphemeris | None:
+             t_rx_ns: int = 0) -> KeplerEphemeris | None:
         """One subframe of ``prn``; returns a new ephemeris when this subframe completes a set."""
         c = self.counters
         try:

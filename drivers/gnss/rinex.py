@@ -6,7 +6,7 @@ slave "b") plus a navigation file then runs through the same pipeline as two liv
 
 * :func:`read_obs(path, receiver_id) -> RinexObs` -- header facts and a list of
   :class:`core.frames.GnssEpoch` (one per epoch record with flag 0 or 1).
-* :func:`read_nav(path) -> RinexNav` -- :class:`core.frames.GpsEphemeris` list (file order) and the
+* :func:`read_nav(path) -> RinexNav` -- :class:`core.frames.KeplerEphemeris` list (file order) and the
   broadcast Klobuchar coefficients if the header has them.
 
 Observation mapping: LLI bit 0 (loss of lock since the previous epoch) -> ``slip``; LLI bit 1
@@ -30,7 +30,7 @@ import math
 from pathlib import Path
 
 from core.constants import SECONDS_PER_WEEK
-from core.frames import GnssEpoch, GpsEphemeris, KlobucharIono, SatObservation
+from core.frames import GnssEpoch, KeplerEphemeris, KlobucharIono, SatObservation
 from core.gnss.orbit import EphemerisStore
 
 __all__ = ["RinexError", "RinexObs", "RinexNav", "read_obs", "read_nav", "gps_time_from_calendar",
@@ -63,7 +63,7 @@ class RinexObs:
 
 @dataclass
 class RinexNav:
-    ephemerides: list[GpsEphemeris] = field(default_factory=list)
+    ephemerides: list[KeplerEphemeris] = field(default_factory=list)
     iono: KlobucharIono | None = None
     rejected: int = 0
 
@@ -368,7 +368,7 @@ def read_nav(path) -> RinexNav:
     return out
 
 
-def _nav_record(block: list[str], v3: bool) -> GpsEphemeris:
+def _nav_record(block: list[str], v3: bool) -> KeplerEphemeris:
     """One GPS record (8 lines) in RINEX 3.04 Table A6 / RINEX 2.11 Table A4 field order."""
     if len(block) not in (8, 9):            # 9: some writers add a spare line
         raise ValueError("record of %d lines" % len(block))
@@ -408,7 +408,7 @@ def _nav_record(block: list[str], v3: bool) -> GpsEphemeris:
     toc_s = (toc_week - week) * SECONDS_PER_WEEK + toc_tow    # relative to the week of toe
     # Fit interval: RINEX 3 gives hours (0 = unknown -> 4 h), some writers give the flag itself.
     fit_flag = 0 if (not math.isfinite(fit) or fit in (0.0, 4.0)) else 1
-    return GpsEphemeris(
+    return KeplerEphemeris(
         prn=prn, week=week, toe_s=toe, toc_s=toc_s,
         iode=int(iode) if math.isfinite(iode) else -1, iodc=int(iodc) if math.isfinite(iodc) else -1,
         sqrt_a_sqrtm=sqrta, e=e, i0_rad=i0, omega0_rad=om0, omega_rad=omega, m0_rad=m0,
