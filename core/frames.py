@@ -142,11 +142,6 @@ class KeplerEphemeris:
         return f"{self.system}{self.prn:02d}"
 
 
-# The LNAV decoders of drivers/gnss/ubx still use the GPS-only name; they move to
-# KeplerEphemeris when that package's rewrite has landed on main. Nothing else may use it.
-GpsEphemeris = KeplerEphemeris
-
-
 @dataclass(frozen=True, slots=True)
 class KlobucharIono:
     """Broadcast ionosphere coefficients (IS-GPS-200 20.3.3.5.2.5), SI units per semicircle power."""

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from pyubx2 import GET, UBXMessage, UBXReader
 
-from core.frames import GnssEpoch, GpsEphemeris, ReceiverPosition, SatObservation
+from core.frames import GnssEpoch, KeplerEphemeris, ReceiverPosition, SatObservation
 from core.geodesy import ecef_to_geodetic
 from drivers.gnss import ubx
 from drivers.parser import REQUIRED_COUNTERS, FrameParser
@@ -68,7 +68,7 @@ def test_full_real_log_parses_completely():
     assert c["gps_l1_obs"] == 3842                      # 7.2 GPS L1 C/A per epoch (SOURCE.txt)
     kinds = [type(f) for f in frames]
     assert kinds.count(GnssEpoch) == 536 and kinds.count(ReceiverPosition) == 536
-    assert sorted(f.prn for f in frames if isinstance(f, GpsEphemeris)) == [10, 23, 27, 32]
+    assert sorted(f.prn for f in frames if isinstance(f, KeplerEphemeris)) == [10, 23, 27, 32]
     epochs = [f for f in frames if isinstance(f, GnssEpoch)]
     assert epochs[0].gps_week == 2381 and epochs[0].tow_s == pytest.approx(408639.748, abs=1e-3)
     assert epochs[-1].tow_s == pytest.approx(408773.498, abs=1e-3)

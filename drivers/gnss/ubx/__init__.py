@@ -12,7 +12,7 @@ module             what
 ``records``        raw records, one per payload (``RawxRaw``, ``SfrbxRaw``, ``NavPvtRaw`` ...)
 ``framing``        checksum, frame building, the incremental framer (never raises, resyncs, counts)
 ``codec``          payload <-> record (struct or pyubx2), record <-> ``core.frames`` typed frames
-``parser``         :class:`UbxParser`: frames -> ``GnssEpoch``, ``GpsEphemeris``, ``ReceiverPosition``
+``parser``         :class:`UbxParser`: frames -> ``GnssEpoch``, ``KeplerEphemeris``, ``ReceiverPosition``
 ``config``         start-up configuration (CFG-VALSET / CFG-RATE + CFG-MSG, the AID-EPH poll)
 =================  ================================================================================
 

@@ -32,7 +32,7 @@ from pyubx2 import GET, UBXMessage
 from pyubx2.exceptions import UBXMessageError, UBXParseError, UBXTypeError
 
 from core.constants import SECONDS_PER_WEEK
-from core.frames import GnssEpoch, GpsEphemeris, ReceiverPosition
+from core.frames import GnssEpoch, KeplerEphemeris, ReceiverPosition
 from core.geodesy import ecef_to_geodetic, geodetic_to_ecef
 from drivers.gnss.lnav import LnavError, data_words, ephemeris_from_data_words
 from drivers.gnss.ubx.framing import encode_frame
@@ -158,14 +158,14 @@ def decode_aid_eph_poll(payload: bytes | memoryview) -> int | None:
     raise ValueError(f"AID-EPH poll of {len(payload)} bytes")
 
 
-def aid_eph_from_ephemeris(eph: GpsEphemeris, tow_count: int = 0) -> AidEphRaw:
+def aid_eph_from_ephemeris(eph: KeplerEphemeris, tow_count: int = 0) -> AidEphRaw:
     """What a u-blox 8 answers for an SV whose ephemeris is ``eph``."""
     how, words = data_words(eph, tow_count)
     return AidEphRaw(eph.prn, how, tuple(w for sf in words for w in sf))
 
 
-def ephemeris_from_aid_eph(r: AidEphRaw, ref_week: int | None = None, t_rx_ns: int = 0) -> GpsEphemeris | None:
-    """GpsEphemeris of an AID-EPH, None when it carries none; LnavError for bad content."""
+def ephemeris_from_aid_eph(r: AidEphRaw, ref_week: int | None = None, t_rx_ns: int = 0) -> KeplerEphemeris | None:
+    """KeplerEphemeris of an AID-EPH, None when it carries none; LnavError for bad content."""
     if r.how == 0 or not r.words:
         return None
     if not 1 <= r.svid <= 32:

@@ -13,7 +13,7 @@ Frames out:
   receiver moved the phase by half a cycle; a change of halfCyc alone moves nothing). The
   first valid phase of a PRN is no slip.
 * RXM-SFRBX (GPS L1 C/A) -> subframes into :class:`drivers.gnss.lnav.LnavAssembler` ->
-  :class:`core.frames.GpsEphemeris` when a set is complete; the full week comes from the
+  :class:`core.frames.KeplerEphemeris` when a set is complete; the full week comes from the
   latest RAWX week of the same stream (before any RAWX: ``week_hint``, else the 2019-2038
   roll-over era). The subframes of other signals (GPS CNAV has the same gnssId, told apart by
   sigId) and systems are counted and dropped on their first bytes, before any decoding.
@@ -21,7 +21,7 @@ Frames out:
 * ACK-ACK / ACK-NAK -> :class:`drivers.gnss.ubx.records.UbxAck`; while a configuration runs
   they go to its reply queue instead (``parser.replies``, see :mod:`drivers.gnss.replies`).
 * AID-EPH (the answer to the u-blox 8 poll, ``drivers.gnss.ubx.codec``) ->
-  :class:`core.frames.GpsEphemeris` (counted ``aid_eph``; an SV without ephemeris, ``how`` = 0
+  :class:`core.frames.KeplerEphemeris` (counted ``aid_eph``; an SV without ephemeris, ``how`` = 0
   or the 8-byte form, is counted ``aid_eph_empty``, unusable content ``aid_eph_bad``).
 
 Other well-formed UBX messages are counted (``other_messages``) and dropped.
