@@ -178,7 +178,7 @@ class NmeaConfig:
 # Algorithm sections: TOML table name -> "module:Class" of a parameter dataclass in core.
 SECTIONS: dict[str, str] = {
     "attitude": "core.attitude:AttitudeParams",
-    "gyro_yaw": "core.estimator:GyroYawParams",
+    "gyro_yaw": "core.attitude:GyroYawParams",
     "gnss_float": "core.gnss.float_filter:FloatFilterParams",
     "gnss_dd": "core.gnss.dd:DdParams",
     "ambiguity": "core.gnss.ambiguity.params:AmbiguityParams",

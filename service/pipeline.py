@@ -28,7 +28,7 @@ import json
 import threading
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, Protocol
 
 from core.attitude import AttitudeEstimator
 from core.frames import ACC_DTYPE, GYRO_DTYPE, MAG_DTYPE
@@ -63,6 +63,30 @@ class PortSpec:
     transport: str = "serial"                    # "can": url is can://INTERFACE/CHANNEL
 
 
+class Estimator(Protocol):
+    """What the loop drives, one object, in sample order (:meth:`Pipeline.step`):
+
+    * ``on_gyro(rec)`` once per gyro sample (a ``core.frames.GYRO_DTYPE`` record); this paces the
+      loop, and after it the loop may call ``output()``;
+    * ``on_accel(rec)`` / ``on_mag(rec)`` for ``ACC_DTYPE`` / ``MAG_DTYPE`` records strictly older
+      than the next gyro sample;
+    * ``on_gnss(frame, t_rx_ns)`` for each GNSS frame (``GnssEpoch``, ``KeplerEphemeris`` ...), once
+      the gyro samples have passed its receive time by ``GNSS_HOLDOFF_NS``;
+    * ``output()`` returns the JSON-ready payload fields (units in the names, at least
+      ``yaw_deg`` and ``source``), or None while there is nothing to publish.
+
+    An estimator reads no clock: every time comes from the records. The two in the daemon:
+    ``core.attitude.AttitudeEstimator`` (inertial filter alone) and ``core.fusion.Fusion``
+    (inertial filter + GNSS compass); ``make_estimator`` picks one.
+    """
+
+    def on_gyro(self, rec) -> None: ...
+    def on_accel(self, rec) -> None: ...
+    def on_mag(self, rec) -> None: ...
+    def on_gnss(self, frame: Any, t_rx_ns: int) -> None: ...
+    def output(self) -> dict | None: ...
+
+
 def make_estimator(cfg):
     """The estimator the configuration asks for: the inertial attitude filter (core.attitude)
     in the IMU's sensor set-up (z gyro only without an [imu] section), starting from the
@@ -77,7 +101,7 @@ def make_estimator(cfg):
 
 
 class Pipeline:
-    def __init__(self, cfg, estimator=None, gyro_capacity: int = 8192):
+    def __init__(self, cfg, estimator: Estimator | None = None, gyro_capacity: int = 8192):
         self.cfg = cfg
         self.estimator = estimator if estimator is not None else make_estimator(cfg)
         self.wakeup = threading.Event()

@@ -6,8 +6,13 @@ relation, the sensors are the truth mapped with numpy (not core.rotation) plus w
 a random-walk gyro bias.
 """
 
+import ast
 import dataclasses
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,9 +20,14 @@ from scipy.stats import chi2
 
 from core.attitude import (AID_ACC, AID_GNSS_PITCH, AID_GNSS_YAW, AID_MAG, AID_MAG_YAW, AID_ZARU,
                            COUNTERS, FUSE_FUTURE, FUSE_NOT_READY, FUSE_PITCH, FUSE_REJECTED,
-                           FUSE_RESET, FUSE_TOO_OLD, FUSE_YAW, AttitudeFilter, AttitudeParams)
+                           FUSE_RESET, FUSE_TOO_OLD, FUSE_YAW, AttitudeEstimator, AttitudeFilter,
+                           AttitudeParams, kernels)
+from core.attitude.params import (PARAM_VECTOR, PR_HUBER_K, PR_MAG_ON, PR_SETUP, PR_ZARU_MODE,
+                                  SETUP_FULL, ZARU_ALWAYS, param_vector)
+from core.frames import ACC_DTYPE, GYRO_DTYPE, MAG_DTYPE
 from core.params import ParamError
 from core.rotation import quat_conj, quat_mul, rotvec_from_quat
+from service.config import ConfigError, from_dict
 
 FS = 265.0
 G = 9.80665
@@ -361,6 +371,57 @@ def test_gnss_outliers_rejected_then_yaw_reset_after_repeated_rejections():
     assert abs(wrap(f.output()["yaw_rad"] - sim.yaw[k] - math.radians(30))) < 1e-9
 
 
+
+def _levelled_static(setup):
+    """Level and static for 2 s, yaw never aided (estimate 0)."""
+    f = AttitudeFilter(setup=setup)
+    t = 1_000_000_000
+    g = np.zeros(3)
+    a = np.array([0.0, 0.0, -9.80665])
+    if setup == "leveled":
+        g[0] = np.nan
+        a[1] = np.nan
+    for _ in range(530):
+        t += 3_773_585
+        f.step(t, g, a)
+    return f, t
+
+
+@pytest.mark.parametrize("setup", ["full", "leveled"])
+def test_pitch_fused_with_the_first_gnss_yaw_moves_pitch_whatever_the_yaw(setup):
+    """The first GNSS fusion resets the yaw and fuses a 3 deg pitch in the same call: the pitch
+    row must be the Jacobian at the reset yaw, d pitch / d psi = (-sin yaw, cos yaw, 0), not at
+    the stale one. So the pitch correction cannot depend on the GNSS yaw (the tilt uncertainty
+    of a levelled, static filter is the same about both horizontal axes), and a pitch
+    measurement must not turn into a roll correction."""
+    moved = {}
+    for yaw_deg in (0.0, 90.0, 200.0):
+        f, t = _levelled_static(setup)
+        st = f.fuse_gnss(t, math.radians(yaw_deg), math.radians(0.5) ** 2, math.radians(3.0),
+                         math.radians(1.0) ** 2)
+        assert st & FUSE_RESET and st & FUSE_PITCH
+        o = f.output()
+        assert abs(wrap(o["yaw_rad"] - math.radians(yaw_deg))) < math.radians(1e-3)
+        moved[yaw_deg] = float(o["pitch_rad"])
+        if setup == "full":
+            assert abs(float(o["roll_rad"])) < math.radians(1e-6)
+    assert moved[0.0] > math.radians(1e-3)                     # the pitch measurement did something
+    assert moved[90.0] == pytest.approx(moved[0.0], rel=1e-6)
+    assert moved[200.0] == pytest.approx(moved[0.0], rel=1e-6)
+
+
+@pytest.mark.parametrize("setup", ["full", "leveled"])
+def test_yaw_reset_keeps_the_pitch_uncertainty(setup):
+    """A yaw reset turns the estimate about the vertical; the body's pitch (and roll) uncertainty
+    is what it was. (Keeping the nav-frame tilt covariance instead would, in the leveled set-up
+    with its tilt variance on the pitch axis Rz(yaw) e_y only, set the pitch sigma to 0 after a
+    90 deg reset.)"""
+    f, t = _levelled_static(setup)
+    before = float(f.output()["sigma_pitch_rad"])
+    assert before > math.radians(0.01)
+    f.fuse_gnss(t, math.radians(90.0), math.radians(0.5) ** 2)     # yaw only: reset, no pitch update
+    assert float(f.output()["sigma_pitch_rad"]) == pytest.approx(before, rel=1e-9)
+
 # ---- delayed fusion ----------------------------------------------------------------------------
 
 def _gnss_scenario():
@@ -478,7 +539,6 @@ def test_params_are_validated_and_registered_in_the_config():
         AttitudeParams(zaru="sometimes")
     with pytest.raises(ValueError):
         AttitudeFilter(AttitudeParams(), "tilted")
-    from service.config import ConfigError, from_dict
     cfg = from_dict({"attitude": {"robust_k": 2.0, "zaru": "always"}})
     assert cfg.section("attitude").robust_k == 2.0
     with pytest.raises(ConfigError) as e:
@@ -487,11 +547,18 @@ def test_params_are_validated_and_registered_in_the_config():
     assert len(COUNTERS) == len(set(COUNTERS))
 
 
+
+def test_every_parameter_reaches_the_kernels():
+    # the kernels read a float vector; every field but the two that size the history is in it
+    fields = {f.name for f in dataclasses.fields(AttitudeParams)}
+    assert len(PARAM_VECTOR) == len(set(PARAM_VECTOR))
+    assert set(PARAM_VECTOR) == (fields - {"history_s", "nominal_rate_hz"}) | {"setup"}
+    pr = param_vector(AttitudeParams(robust_k=2.5, zaru="always", mag_aiding="off"), "full")
+    assert (pr[PR_HUBER_K], pr[PR_ZARU_MODE], pr[PR_MAG_ON], pr[PR_SETUP]) == (2.5, ZARU_ALWAYS, 0.0, SETUP_FULL)
+
 # ---- the loop's estimator ----------------------------------------------------------------------
 
 def test_estimator_protocol_on_ring_records():
-    from core.attitude import AttitudeEstimator
-    from core.frames import ACC_DTYPE, GYRO_DTYPE, MAG_DTYPE
     sim = simulate(5.0, p=SIM_PARAMS, seed=15, pitch=0.0, roll=0.0)
     n = len(sim.t_ns)
     gyro = np.zeros(n, GYRO_DTYPE)
@@ -528,9 +595,6 @@ def test_the_compiled_loop_does_not_allocate():
     # numba's allocation statistics (only available when enabled at import: a subprocess):
     # a batch of 100 samples and one of 5000 cost the same allocations (those of passing the
     # arrays in), so the per-sample step allocates nothing
-    import os
-    import subprocess
-    import sys
     code = """
 import numpy as np
 from numba.core.runtime import rtsys
@@ -553,3 +617,75 @@ print(counts[0], counts[1])
     assert out.returncode == 0, out.stderr
     small, large = map(int, out.stdout.split())
     assert small == large
+
+
+# ---- numba's cache of the kernels ------------------------------------------------------------
+
+def _core_imports(module):
+    """The core modules a module imports (``from core.x import y``: core.x.y if that is a module)."""
+    out = set()
+    for node in ast.walk(ast.parse(Path(module.__file__).read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "core":
+            for alias in node.names:
+                sub = f"{node.module}.{alias.name}"
+                out.add(sub if sub in sys.modules else node.module)
+        elif isinstance(node, ast.Import):
+            out |= {a.name for a in node.names if a.name.split(".")[0] == "core"}
+    return out
+
+
+def test_the_cache_key_covers_every_module_the_kernels_are_built_from():
+    # numba keys a cached kernel on its own file only; the entry points of core.attitude.kernels
+    # (the only cached ones) carry a digest of KERNEL_MODULES in their closure instead
+    built_from = {m.__name__ for m in kernels.KERNEL_MODULES}
+    validation_only = {"core.params"}                 # AttitudeParams.__post_init__, not a kernel
+    for module in kernels.KERNEL_MODULES + (kernels,):
+        missing = _core_imports(module) - built_from - validation_only - {"core.attitude"}
+        assert not missing, f"{module.__name__} imports {missing}, not in KERNEL_MODULES"
+    package = Path(kernels.__file__).parent
+    cached = [f.name for f in package.glob("*.py") if "cache=True" in f.read_text()]
+    assert cached == ["kernels.py"]
+    entry_points = (kernels.step_kernel, kernels.run_kernel, kernels.fuse_kernel,
+                    kernels.output_kernel, kernels.init_cov_kernel)
+    for d in entry_points:
+        assert [c.cell_contents for c in d.py_func.__closure__] == [kernels.SOURCES_DIGEST]
+    assert kernels.SOURCES_DIGEST == kernels.sources_digest(kernels.KERNEL_MODULES)
+
+
+def test_a_changed_callee_module_recompiles_an_entry_point_keyed_like_the_kernels(tmp_path):
+    # the premise of core.attitude.kernels, on the installed numba: a cached closure over the
+    # digest of its callees' sources is reused while they are unchanged and recompiled when one
+    # changes (a plain cache=True kernel would keep the callee's old code)
+    pkg = tmp_path / "keyed"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "callee.py").write_text("from numba import njit\n\n@njit\ndef h(x):\n    return 2.0 * x\n")
+    (pkg / "entry.py").write_text(
+        "from numba import njit\n"
+        "from core.attitude.kernels import sources_digest\n"
+        "from keyed import callee\n"
+        "from keyed.callee import h\n"
+        "def _make(digest):\n"
+        "    @njit(cache=True)\n"
+        "    def k(x):\n"
+        "        digest\n"
+        "        return h(x)\n"
+        "    return k\n"
+        "k = _make(sources_digest((callee,)))\n")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), root]),
+               NUMBA_CACHE_DIR=str(tmp_path / "cache"), PYTHONDONTWRITEBYTECODE="1")
+    code = "from keyed.entry import k; print(k(3.0), k.stats.cache_hits[(k.signatures[0])])"
+
+    def run():
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                             timeout=300)
+        assert out.returncode == 0, out.stderr
+        value, hits = out.stdout.split()
+        return float(value), int(hits)
+
+    assert run() == (6.0, 0)                          # compiled
+    assert run() == (6.0, 1)                          # from the cache
+    (pkg / "callee.py").write_text("from numba import njit\n\n@njit\ndef h(x):\n    return x + 10.0\n")
+    assert run() == (13.0, 0)                         # the callee changed: compiled again
+    assert run() == (13.0, 1)

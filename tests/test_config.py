@@ -14,7 +14,7 @@ def test_shipped_configs_validate(name):
     cfg = load(REPO / "config" / name)
     assert cfg.zenoh.listen and all(ep.startswith("tcp/127.0.0.1:") for ep in cfg.zenoh.listen)
     assert cfg.imu is not None and cfg.imu.port
-    assert cfg.section("gyro_yaw").max_gap_s > 0
+    assert cfg.section("gyro_yaw").initial_yaw_deg == {"sim.toml": 30.0, "compass.toml": 0.0}[name]
 
 
 def test_sim_config_matches_the_sim_scenarios():
@@ -34,6 +34,8 @@ def test_sim_config_matches_the_sim_scenarios():
     ({"zenoh": {"listen": ["tcp/" + ".".join("0000") + ":7447"]}}, "zenoh.listen", "loopback"),
     ({"gyro_yaw": {"initial_yaw_deg": 400.0}}, "gyro_yaw.initial_yaw_deg", "[0, 360)"),
     ({"gyro_yaw": {"gain": 1.0}}, "gyro_yaw.gain", "unknown key"),
+    # no gap limit in [gyro_yaw]: the filter has its own (attitude.max_dt_s)
+    ({"gyro_yaw": {"max_gap_s": 0.5}}, "gyro_yaw.max_gap_s", "unknown key"),
 ])
 def test_bad_values_name_the_key(data, key, words):
     with pytest.raises(ConfigError) as e:

@@ -1,4 +1,4 @@
-"""Pipeline pieces: the z-rate integrator against the exact integral, the loop's ordering
+"""Pipeline pieces: the gyro-only estimator against the exact integral, the loop's ordering
 rules, and replay of a simulated recording (the IMU decoder and its clock fit have their own
 tests: tests/test_imu_decoder.py, tests/test_imu_clock.py)."""
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from core.estimator import GyroYawIntegrator, GyroYawParams
+from core.attitude import AttitudeEstimator
 from core.frames import GYRO_DTYPE
 from drivers.imu.bridge import BridgeParser
 from drivers.recording import RecordingReader
@@ -18,23 +18,28 @@ from sim.basic import BasicScenario, BasicSource, Segment, YawProfile
 from sim.cli import main as sim_main
 
 
-def test_integrator_matches_exact_integral_of_profile():
-    """Trapezoid over noiseless samples of a piecewise-constant rate vs the exact integral."""
+def test_gyro_only_estimator_matches_exact_integral_of_profile():
+    """The daemon's estimator on a z-gyro-only stream (no [imu] section: yaw_only) over noiseless
+    samples of a piecewise-constant rate, against the exact integral. The strapdown holds each
+    sample's rate over the interval that it ends, so a rate step costs one interval of the jump:
+    +30 deg/s at 1 s, then -42 deg/s at 3 s."""
     prof = YawProfile(10.0, [Segment(1.0, 0.0), Segment(2.0, 30.0), Segment(1.5, -12.0)], repeat=False)
-    est = GyroYawIntegrator(GyroYawParams(initial_yaw_deg=10.0))
+    est = AttitudeEstimator(setup="yaw_only", initial_yaw_rad=math.radians(10.0))
     rate_hz = 265.0
-    worst = 0.0
+    errors = []
     for k in range(int(4.5 * rate_hz)):
         t = k / rate_hz
         yaw, r = prof.at(t)
         rec = np.zeros((), GYRO_DTYPE)
         rec["t_ns"] = round(t * 1e9)
-        rec["rate_rps"] = (0.0, 0.0, math.radians(r))
+        rec["rate_rps"] = (math.nan, math.nan, math.radians(r))
         est.on_gyro(rec)
-        worst = max(worst, abs((est.output()["yaw_deg"] - yaw + 180) % 360 - 180))
+        errors.append((est.output()["yaw_deg"] - yaw + 180) % 360 - 180)
     assert prof.at(4.49)[0] == pytest.approx(10 + 60 - 12 * 1.49)
-    # each rate step costs at most half a step of the rate jump
-    assert worst < 0.5 * 42 / rate_hz + 1e-9
+    assert est.output()["source"] == "inertial_gyro"
+    step_deg = 1.0 / rate_hz                              # one sample interval of 1 deg/s
+    assert max(map(abs, errors)) == pytest.approx(30 * step_deg, abs=2e-4)
+    assert errors[-1] == pytest.approx(-12 * step_deg, abs=2e-4)      # (30 - 42) intervals
 
 
 class Spy:
