@@ -4,6 +4,11 @@ The file maps onto frozen dataclasses. An unknown key, a value of the wrong type
 outside its allowed range raises :class:`ConfigError`, whose one-line message names the file,
 the dotted key and what was expected; ``compass run`` prints it and exits with status 2.
 
+A table whose meaning depends on one of its keys (``[gnss.x]`` on ``type``, a receiver type
+of ``drivers.gnss.RECEIVERS``) holds that variant's keys beside its own: the dataclass has an
+:func:`options_field`, which :func:`build` fills with the variant's options dataclass made
+from the remaining keys of the same table.
+
 Service-level sections (ports, zenoh, recorder, state) are defined here. Algorithm sections
 are the parameter dataclasses of the core, listed in :data:`SECTIONS` as ``module:Class``;
 each validates itself in ``__post_init__`` (see ``core.params``).
@@ -18,9 +23,10 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Callable, Iterable, Literal
 
 from core.params import ParamError, check
+from drivers.gnss import RECEIVERS, receiver_driver
 from drivers.imu.decoder import AccSettings, GyroSettings, MagSettings
 from drivers.imu.clock import ImuClockParams
 from service import nmea
@@ -57,36 +63,50 @@ class ZenohConfig:
 
 
 @dataclass(frozen=True)
-class GnssReceiverConfig:
-    """One GNSS receiver port. ``port`` is a pyserial URL or device path."""
+class Variant:
+    """How :func:`build` finds the options dataclass of a table's variant (:func:`options_field`)."""
 
-    type: Literal["ubx", "ashtech"]
+    selector: str                                # the field naming the variant, e.g. "type"
+    choices: Callable[[], Iterable[str]]         # the names it may take
+    options_class: Callable[[str], type]         # name -> the dataclass of that variant's keys
+
+
+def options_field(variant: Variant):
+    """A dataclass field for the options of the variant named by ``variant.selector``: built
+    by :func:`build` from the table's keys that are not the dataclass's own; None until then
+    (the dataclass's ``__post_init__`` fills in the variant's defaults)."""
+    return field(default=None, metadata={"variant": variant})
+
+
+RECEIVER_OPTIONS = Variant("type", lambda: RECEIVERS, lambda name: receiver_driver(name).Options)
+
+
+@dataclass(frozen=True)
+class GnssReceiverConfig:
+    """One GNSS receiver port. ``port`` is a pyserial URL or device path; ``type`` names the
+    receiver's driver (``drivers.gnss.RECEIVERS``), whose ``Options`` are the type's own keys
+    of the same table (``ubx_generation``, ``ashtech_port`` ...), in ``options``."""
+
+    type: str
     port: str
     baudrate: int = 115200
     configure: bool = True          # send the receiver's rate/message configuration at start
-    ubx_generation: Literal["auto", "9", "8"] = "auto"   # CFG-VALSET (9) or CFG-MSG/CFG-RATE (8)
-    ubx_ports: tuple[str, ...] = ("UART1", "USB")       # u-blox 9 interfaces to enable output on
-    ashtech_port: str = "A"         # the receiver port letter the stream comes out of
     config_timeout_s: float = 1.0   # wait for each ACK
     config_retries: int = 2
+    options: Any = options_field(RECEIVER_OPTIONS)
 
     def __post_init__(self):
         check(self.baudrate > 0, "baudrate", "a positive integer")
         check(bool(self.port), "port", "a device path or pyserial URL")
-        check(len(self.ubx_ports) > 0 and all(p in ("UART1", "UART2", "USB", "I2C", "SPI")
-                                              for p in self.ubx_ports),
-              "ubx_ports", "a non-empty array of UART1, UART2, USB, I2C, SPI")
-        check(len(self.ashtech_port) == 1 and self.ashtech_port.isalpha() and self.ashtech_port.isupper(),
-              "ashtech_port", "one upper-case port letter (A, B, ...)")
         check(0.05 <= self.config_timeout_s <= 30.0, "config_timeout_s", "0.05..30 s")
         check(0 <= self.config_retries <= 10, "config_retries", "an integer 0..10")
+        check(self.type in RECEIVERS, "type", "one of " + ", ".join(map(repr, RECEIVERS)))
+        if self.options is None:
+            object.__setattr__(self, "options", RECEIVER_OPTIONS.options_class(self.type)())
 
     def configure_options(self) -> dict:
         """Keyword options for the driver's ``configure(reader, **options)`` hook."""
-        if self.type == "ubx":
-            return {"generation": self.ubx_generation, "ports": tuple(self.ubx_ports),
-                    "timeout_s": self.config_timeout_s, "retries": self.config_retries}
-        return {"port": self.ashtech_port, "timeout_s": self.config_timeout_s,
+        return {**self.options.configure_options(), "timeout_s": self.config_timeout_s,
                 "retries": self.config_retries}
 
 
@@ -296,21 +316,53 @@ def _convert(tp, value, file: str, key: str):
     raise ConfigError(file, key, f"unsupported type {tp!r} in the schema")
 
 
+def _variant_class(cls, variant_f, data: dict, file: str, dot: str):
+    """The options dataclass of the variant a table names (see :func:`options_field`)."""
+    v: Variant = variant_f.metadata["variant"]
+    selector = next(f for f in dataclasses.fields(cls) if f.name == v.selector)
+    if v.selector in data:
+        name = data[v.selector]
+    elif selector.default is not dataclasses.MISSING:
+        name = selector.default
+    else:
+        hint = typing.get_type_hints(cls)[v.selector]
+        raise ConfigError(file, f"{dot}{v.selector}", f"required key missing ({_type_name(hint)})")
+    choices = tuple(v.choices())
+    if not isinstance(name, str) or name not in choices:
+        raise ConfigError(file, f"{dot}{v.selector}",
+                          f"expected one of {', '.join(map(repr, choices))}, got {name!r}")
+    try:
+        return v.options_class(name)
+    except ImportError as e:                # a driver whose dependency is not installed
+        raise ConfigError(file, f"{dot}{v.selector}", f"{name!r} needs a missing package ({e})") from None
+
+
 def build(cls, data: dict, file: str = "<dict>", prefix: str = ""):
     """Make a ``cls`` dataclass from a TOML table, validating every key."""
     hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls) if f.init and f.name not in ("sections", "source")]
+    fields = [f for f in dataclasses.fields(cls) if f.init and f.name not in ("sections", "source")]
+    variant_f = next((f for f in fields if "variant" in f.metadata), None)
+    names = [f.name for f in fields if f is not variant_f]
     dot = f"{prefix}." if prefix else ""
-    kwargs = {}
+    v_cls, v_names = None, []
+    if variant_f is not None:
+        v_cls = _variant_class(cls, variant_f, data, file, dot)
+        v_names = [f.name for f in dataclasses.fields(v_cls) if f.init]
+    kwargs, v_data = {}, {}
     for k, v in data.items():
-        if k not in names:
-            raise ConfigError(file, f"{dot}{k}", "unknown key; expected one of " + ", ".join(names))
-        kwargs[k] = _convert(hints[k], v, file, f"{dot}{k}")
-    missing = [f.name for f in dataclasses.fields(cls)
-               if f.init and f.name in names and f.name not in kwargs
+        if k in names:
+            kwargs[k] = _convert(hints[k], v, file, f"{dot}{k}")
+        elif k in v_names:
+            v_data[k] = v
+        else:
+            raise ConfigError(file, f"{dot}{k}", "unknown key; expected one of " + ", ".join(names + v_names))
+    missing = [f.name for f in fields
+               if f.name in names and f.name not in kwargs
                and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
     if missing:
         raise ConfigError(file, f"{dot}{missing[0]}", f"required key missing ({_type_name(hints[missing[0]])})")
+    if v_cls is not None:
+        kwargs[variant_f.name] = build(v_cls, v_data, file, prefix)
     try:
         return cls(**kwargs)
     except ParamError as e:

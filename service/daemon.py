@@ -42,13 +42,10 @@ def add_arguments(p):
 
 
 def load_pipeline(path: str):
-    """Configuration and pipeline, or ConfigError naming the file and key."""
+    """Configuration and pipeline, or ConfigError naming the file and key (a receiver type
+    whose driver needs a missing package is one: ``service.config.build``)."""
     cfg = load(path)
-    try:
-        return cfg, Pipeline(cfg)
-    except ImportError as e:     # a GNSS receiver type whose driver is not installed
-        rid = next((r for r, rx in cfg.gnss.items()), "?")
-        raise ConfigError(path, f"gnss.{rid}.type", f"a receiver type with an available driver ({e})") from None
+    return cfg, Pipeline(cfg)
 
 
 class Daemon:

@@ -22,7 +22,6 @@ records, never on when the loop happened to wake up.
 from __future__ import annotations
 
 import functools
-import importlib
 import math
 import json
 import threading
@@ -33,15 +32,12 @@ from typing import Any, Callable, Protocol
 from core.attitude import AttitudeEstimator
 from core.frames import ACC_DTYPE, GYRO_DTYPE, MAG_DTYPE
 from core.ring import Ring
+from drivers.gnss import receiver_driver
 from drivers.imu.bridge import BridgeParser
 from drivers.imu.can_bridge import CanBridgeParser
 from drivers.imu.decoder import ImuDecoder
 
 GNSS_HOLDOFF_NS = 100_000_000      # 0.1 s: GNSS frames wait this long for the gyro stream
-
-# GNSS receiver type -> driver module. A module provides ``parser(receiver_id) -> FrameParser``
-# and may provide ``configure(reader)``, run on the port each time it opens.
-GNSS_DRIVERS = {"ubx": "drivers.gnss.ubx", "ashtech": "drivers.gnss.ashtech"}
 
 IMU_PORT = "imu"
 
@@ -132,7 +128,9 @@ class Pipeline:
             self.ports[gnss_port_name(rid)] = self._gnss_port(rid, rx)
 
     def _gnss_port(self, rid: str, rx) -> PortSpec:
-        module = importlib.import_module(GNSS_DRIVERS[rx.type])
+        """The port of receiver ``rid``: its type's parser (``drivers.gnss.RECEIVERS``), a ring,
+        and the type's ``configure`` hook (if it has one) with this table's options."""
+        module = receiver_driver(rx.type)
         ring = Ring(256, object, gnss_port_name(rid))
         self.gnss[rid] = ring
         self._gnss_pending[rid] = deque()

@@ -51,7 +51,7 @@ from __future__ import annotations
 import math
 import zlib
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -60,6 +60,8 @@ from core.frames import GnssEpoch, ReceiverPosition, SatObservation
 from core.geodesy import enu_rotation, geodetic_to_ecef
 from core.params import check
 from core.gnss.spp import klobuchar_delay_m, saastamoinen_delay_m
+from drivers.gnss import RECEIVERS, receiver_driver
+from service.config import Variant, options_field
 from sim.constellation import Constellation, SatTrack, gps_time_add
 from sim.trajectory import NED_TO_ENU, Trajectory, dcm_bn
 
@@ -91,20 +93,28 @@ class ClockParams:
         check(1e-6 <= self.max_offset_s <= 1e-3, "max_offset_s", "1e-6 .. 1e-3 s")
 
 
+SIMULATED_RECEIVER_OPTIONS = Variant("type", lambda: RECEIVERS,
+                                     lambda name: receiver_driver(name).SimulatedOptions)
+
+
 @dataclass(frozen=True)
 class ReceiverParams:
-    type: Literal["ubx", "ashtech"] = "ubx"
-    # u-blox generation the receiver answers as (sim/world.py): "8" refuses CFG-VALSET (NAK),
-    # acknowledges CFG-RATE/CFG-MSG and answers AID-EPH polls; "9" acknowledges every CFG
-    # command and has no AID-EPH
-    ubx_generation: Literal["8", "9"] = "8"
+    """One simulated receiver. ``type`` names its driver (``drivers.gnss.RECEIVERS``), whose
+    ``SimulatedReceiver`` puts the observables on the wire (sim/world.py) and whose
+    ``SimulatedOptions`` are the type's own keys of the same table (e.g. ``ubx_generation``)."""
+
+    type: str = "ubx"
     clock: ClockParams = field(default_factory=ClockParams)
     measurement_time_offset_s: float = 0.0
     output_latency_s: float = 0.05         # measurement instant -> first byte at the host
     output_jitter_s: float = 0.01
     baudrate: int = 115200
+    options: Any = options_field(SIMULATED_RECEIVER_OPTIONS)
 
     def __post_init__(self):
+        check(self.type in RECEIVERS, "type", "one of " + ", ".join(map(repr, RECEIVERS)))
+        if self.options is None:
+            object.__setattr__(self, "options", SIMULATED_RECEIVER_OPTIONS.options_class(self.type)())
         check(self.baudrate >= 9600, "baudrate", "a baud rate >= 9600")
         check(abs(self.measurement_time_offset_s) <= 0.1, "measurement_time_offset_s", "|offset| <= 0.1 s")
         check(0.0 <= self.output_latency_s < 0.9, "output_latency_s", "0 .. 0.9 s")

@@ -10,26 +10,22 @@ bytes (device timing + transport latency), ``port`` one of
   magnetometer frames on their own ticks. CAN (``imu.transport = "can"``): the same frames as
   16-byte ``struct can_frame`` records (``drivers.imu.can_bridge``), the form a CAN recording
   stores;
-* ``gnss_a`` / ``gnss_b``: u-blox (RXM-RAWX + NAV-PVT each epoch, RXM-SFRBX subframes 1-3 of each
-  tracked satellite as they complete on the air) or Ashtech (PBN + one MCA per satellite each
-  epoch, SNV per satellite), all from the drivers' encoders, serialised at the port's baud
-  rate;
+* ``gnss_a`` / ``gnss_b``: what the receiver type's simulated device sends
+  (``SimulatedReceiver`` of its driver, ``drivers.gnss.RECEIVERS``: e.g. u-blox RXM-RAWX +
+  NAV-PVT each epoch and RXM-SFRBX subframes as they complete on the air, Ashtech PBN + MCA
+  each epoch and SNV), serialised at the port's baud rate;
 
 and ``truth`` rows (``sim/truth.py``). Generation runs in blocks of :data:`BLOCK_S` seconds
 with every random process continued across blocks, so a run of any length (0 = forever)
 streams with bounded memory and the bytes do not depend on the block size.
 
-Receiver configuration: a UBX CFG command on a u-blox port is answered with ACK-ACK (a
-u-blox 8, ``[gnss.x] ubx_generation = "8"``, the default, refuses CFG-VALSET with ACK-NAK), an
-``$PASHS`` command on an Ashtech port with ``$PASHR,ACK``, a short time after it arrives. A
-u-blox 8 answers an AID-EPH poll (all SVs: one AID-EPH per PRN 1-32; or one SV) from the
-ephemerides of the satellites it tracked at the latest epoch before the poll (the current
-broadcast ones; ``drivers.gnss.ubx.aid_eph_from_ephemeris``), the others with the 8-byte empty form.
+Receiver configuration: the bytes the daemon writes to a GNSS port go to that port's
+simulated device, whose answers (ACK/NAK, polled ephemerides; ``drivers.gnss.ubx.simulated``,
+``drivers.gnss.ashtech.simulated``) are sent a short time after they arrive.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import heapq
 import math
 from pathlib import Path
@@ -38,13 +34,13 @@ from typing import Iterator
 import numpy as np
 
 from core.wmm import local_field
-from drivers.gnss import ashtech, ubx
+from drivers.gnss import receiver_driver
+from drivers.gnss.simulated import SimulatedEpoch
 from drivers.imu.adis16255 import Diag
 from drivers.imu.bridge import encode_frame
 from drivers.imu.can_bridge import CAN_EFF_FLAG, CAN_EFF_MASK, RECORD, RECORD_LEN, can_id, encode_payload, encode_record
 from drivers.imu.decoder import GyroSettings, ImuEncoder, MagSettings
-from drivers.gnss.ubx.messages import ID_CFG_VALSET
-from drivers.gnss.lnav import encode_subframes, ephemeris_from_subframes, subframes_from_ephemeris, transmission_week
+from drivers.gnss.lnav import ephemeris_from_subframes, subframes_from_ephemeris, transmission_week
 from sim import truth as truth_rows
 from sim.constellation import Constellation, gps_time_add
 from sim.gnss import GnssSimulator, stream
@@ -55,8 +51,6 @@ from sim.source import TRUTH, SimEvent
 from sim.trajectory import MoveTerm, Trajectory, dcm_bn, hand_rotation_moves, tremor_terms
 
 BLOCK_S = 10.0
-SUBFRAME_S = 6.0
-SNV_PERIOD_S = 30.0
 REPLY_DELAY_NS = 20_000_000
 AXIS_INDEX = {"roll": 0, "pitch": 1, "yaw": 2}
 
@@ -92,6 +86,25 @@ def broadcast_ephemerides(ephs, week: int, tow_s: float):
     return out
 
 
+class _Sky:
+    """The sky as the simulated receivers see it (``drivers.gnss.simulated.Sky``)."""
+
+    def __init__(self, con: Constellation | None, week0: int, tow0: float):
+        self.con, self.week0, self.tow0 = con, week0, tow0
+
+    def gps_time(self, t_s: float) -> tuple[int, float]:
+        return gps_time_add(self.week0, self.tow0, t_s)
+
+    def ephemeris(self, prn: int, week: int, tow_s: float):
+        return self.con.ephemeris(prn, week, tow_s) if self.con is not None else None
+
+
+def simulated_receivers(sc: Scenario, sky) -> dict[str, object]:
+    """The simulated device of each receiver, of its type's driver (an unknown type is an error)."""
+    return {r: receiver_driver(p.type).SimulatedReceiver(p.options, sky, sc.gnss.ephemeris_at_start)
+            for r, p in (("a", sc.gnss.a), ("b", sc.gnss.b))}
+
+
 class _Port:
     """Serialises the messages of one device port at its baud rate (8N1: 10 bits per byte)."""
 
@@ -116,63 +129,20 @@ class WorldSource:
         self.duration_s = sc.scenario.duration_s
         self.scenario_dir = scenario_dir or Path.cwd()
         self._replies: list[tuple[str, bytes]] = []
-        self._input_buf: dict[str, bytearray] = {}
         self._gen: _Generator | None = None
+        # the devices that answer before a run has begun (they track no satellite yet)
+        self._idle_receivers = simulated_receivers(sc, _Sky(None, *sc.scenario.start_week_tow()))
         self._now_s = 0.0                         # scenario time of the latest event yielded
 
     # ---- runner interface ----
     def on_input(self, port: str, data: bytes) -> None:
-        """Answer receiver configuration commands as the device would."""
+        """Hand what the daemon wrote to a receiver port to its simulated device."""
         rx = {"gnss_a": "a", "gnss_b": "b"}.get(port)
         if rx is None:
             return
-        buf = self._input_buf.setdefault(port, bytearray())
-        buf += data
-        kind = getattr(self.sc.gnss, rx).type
-        if kind == "ubx":
-            while True:
-                i = buf.find(ubx.SYNC)
-                if i < 0 or len(buf) < i + 8:
-                    break
-                n = buf[i + 4] | (buf[i + 5] << 8)
-                if len(buf) < i + 8 + n:
-                    break
-                frame = bytes(buf[i:i + 8 + n])
-                del buf[:i + 8 + n]
-                if ubx.checksum(frame[2:-2]) != frame[-2:]:
-                    continue
-                gen = getattr(self.sc.gnss, rx).ubx_generation
-                if frame[2] == ubx.CLS_CFG:
-                    refuse = gen == "8" and frame[3] == ID_CFG_VALSET
-                    self._replies.append((port, ubx.encode_ack(frame[2], frame[3], not refuse)))
-                elif (frame[2], frame[3]) == (ubx.CLS_AID, ubx.ID_AID_EPH) and gen == "8":
-                    try:
-                        svid = ubx.decode_aid_eph_poll(frame[6:-2])
-                    except ValueError:
-                        continue                  # an AID-EPH upload, not a poll: ignored
-                    self._replies.append((port, self._aid_eph_answer(rx, svid)))
-        else:
-            while b"\n" in buf:
-                line, _, rest = bytes(buf).partition(b"\n")
-                buf[:] = rest
-                if line.startswith(b"$PASHS"):
-                    self._replies.append((port, ashtech.reply_bytes(True)))
-
-    def _aid_eph_answer(self, rx: str, svid: int | None) -> bytes:
-        """The AID-EPH messages a u-blox 8 sends for a poll at the current time."""
-        gen = self._gen
-        tracked = {}
-        if gen is not None:
-            past = [g for t_ep, g in gen.tracked_hist[rx] if t_ep <= self._now_s]
-            tracked = past[-1] if past else {}
-        week, tow = gps_time_add(gen.week0, gen.tow0, self._now_s) if gen is not None else (0, 0.0)
-        out = []
-        for prn in ([svid] if svid is not None else range(1, 33)):
-            eph = gen.con.ephemeris(prn, week, tow) if prn in tracked else None
-            raw = (ubx.aid_eph_from_ephemeris(eph, (int(tow) // 6 + 1) % 100_800) if eph is not None
-                   else ubx.AidEphRaw(prn, 0))
-            out.append(ubx.encode_aid_eph(raw))
-        return b"".join(out)
+        receivers = self._gen.receivers if self._gen is not None else self._idle_receivers
+        for reply in receivers[rx].answer(data, self._now_s):
+            self._replies.append((port, reply))
 
     def events(self, t0_ns: int, duration_s: float | None = None) -> Iterator[SimEvent]:
         duration = self.duration_s if duration_s is None else duration_s
@@ -242,9 +212,7 @@ class _Generator:
         self.truth_every = max(1, int(round(self.rate / sc.truth.rate_hz)))
         # ---- GNSS ports ----
         self.rx_ports = {r: _Port(f"gnss_{r}", getattr(sc.gnss, r).baudrate) for r in "ab"}
-        self.tracked: dict[str, dict[int, tuple[float, float]]] = {"a": {}, "b": {}}   # prn -> (el, az) deg
-        self.tracked_hist: dict[str, list] = {"a": [], "b": []}      # (t_s, tracked) per epoch
-        self.first_out_s: dict[str, float] = {}
+        self.receivers = simulated_receivers(sc, _Sky(self.con, self.week0, self.tow0))
         self.gnss_pending: list[tuple[float, int, str, bytes]] = []
         self.n_msg = 0
         # GNSS messages of later blocks are ready no earlier than the block end plus this margin
@@ -252,16 +220,9 @@ class _Generator:
         self.horizon_margin_s = min(0.0, min(getattr(sc.gnss, r).output_latency_s
                                              - max(0.0, getattr(sc.gnss, r).measurement_time_offset_s)
                                              for r in "ab") - 1.2e-3)
-        self.snv_next: dict[str, dict[int, float]] = {"a": {}, "b": {}}
-        self.sf_cache: dict[tuple[int, float], list[list[int]]] = {}
-        self.next_subframe_s = {r: self._first_subframe_end() for r in "ab"}
 
     def _ns(self, t_s: float) -> int:
         return self.t0_ns + int(round(t_s * 1e9))
-
-    def _first_subframe_end(self) -> float:
-        """Scenario time of the first subframe end (GPS tow multiple of 6 s) after the start."""
-        return (math.floor(self.tow0 / SUBFRAME_S) + 1) * SUBFRAME_S - self.tow0
 
     # ---- one block of events ----
     def block(self, t0_s: float, t1_s: float, last: bool) -> list[SimEvent]:
@@ -368,9 +329,13 @@ class _Generator:
             out.append(SimEvent(self._ns(eo.truth.t_s), TRUTH,
                                 truth_rows.encode_row(truth_rows.epoch_row(self._ns(eo.truth.t_s), eo.truth))))
             for r in "ab":
-                self._emit_epoch(r, eo, pending)
+                e = SimulatedEpoch(eo.truth.t_s, eo.truth.index / p.rate_hz, eo.t_out_s[r], eo.epochs[r],
+                                   eo.positions[r], eo.el_az_deg[r], eo.half_sub[r])
+                for data in self.receivers[r].epoch_messages(e):
+                    pending.append((e.t_ready_s, len(pending), r, data))
         for r in "ab":
-            self._emit_ephemerides(r, t0_s, t1_s, pending)
+            for t_ready, data in self.receivers[r].navigation_messages(t0_s, t1_s):
+                pending.append((t_ready, len(pending), r, data))
         # Messages leave each port in the order they are ready, one after the other. Those ready
         # after the horizon wait for the next block, which may still make earlier ones.
         self.gnss_pending += [(t, self.n_msg + i, r, d) for i, (t, _, r, d) in enumerate(pending)]
@@ -384,89 +349,6 @@ class _Generator:
             out.append(SimEvent(self._ns(self.rx_ports[r].send(t_ready, data)), f"gnss_{r}", data))
             n += 1
         del self.gnss_pending[:n]
-
-    def _emit_epoch(self, r: str, eo, out):
-        kind = getattr(self.sc.gnss, r).type
-        ep = eo.epochs[r]
-        geo = eo.el_az_deg[r]
-        for prn in geo:                          # a newly tracked satellite's SNV comes at once
-            self.snv_next[r].setdefault(prn, self.n_epoch_tag(eo))
-        self.tracked[r] = geo
-        self.tracked_hist[r].append((eo.truth.t_s, geo))
-        del self.tracked_hist[r][:-32]
-        t_ready = eo.t_out_s[r]
-        self.first_out_s.setdefault(r, t_ready)
-        if kind == "ubx":
-            raw = ubx.rawx_from_epoch(ep)
-            subs = eo.half_sub[r]
-            meas = tuple(dataclasses.replace(m, trk_stat=m.trk_stat | (8 if subs.get(m.sv_id) else 0))
-                         for m in raw.meas)
-            msgs = [ubx.encode_rawx(dataclasses.replace(raw, meas=meas)),
-                    ubx.encode_nav_pvt(ubx.nav_pvt_from_position(eo.positions[r], ep.gps_week,
-                                                                 num_sv=len(ep.sats)))]
-        else:
-            msgs = [ashtech.encode_pbn(ashtech.pbn_from_position(eo.positions[r]))]
-            msgs += [ashtech.encode_mca(m) for m in ashtech.mca_records_from_epoch(ep, geo)]
-        for data in msgs:
-            out.append((t_ready, len(out), r, data))
-
-    def n_epoch_tag(self, eo) -> float:
-        """Scenario time of an epoch's time tag."""
-        return eo.truth.index / self.sc.gnss.rate_hz
-
-    def _subframes(self, prn: int, week: int, frame_tow: float):
-        key = (prn, frame_tow)
-        if key not in self.sf_cache:
-            eph = self.con.ephemeris(prn, week, frame_tow)
-            self.sf_cache[key] = encode_subframes(eph, frame_tow) if eph is not None else None
-        return self.sf_cache[key]
-
-    def _emit_ephemerides(self, r: str, t0_s: float, t1_s: float, out):
-        kind = getattr(self.sc.gnss, r).type
-        if kind == "ubx":
-            if t0_s == 0.0 and self.sc.gnss.ephemeris_at_start:
-                # the subframes 1-3 of the frame before the start (see GnssParams.ephemeris_at_start),
-                # right after the first RAWX (whose week dates them)
-                self._send_frame_history(r, self.first_out_s[r] + 1e-3, out)
-            while self.next_subframe_s[r] < t1_s:
-                t_end = self.next_subframe_s[r]
-                self.next_subframe_s[r] += SUBFRAME_S
-                week, tow = gps_time_add(self.week0, self.tow0, t_end)
-                sub_id = int(round(tow / SUBFRAME_S)) % 5 or 5          # subframe that just ended
-                if sub_id > 3:
-                    continue
-                frame_tow = tow - SUBFRAME_S * sub_id
-                tracked = [g for t_ep, g in self.tracked_hist[r] if t_ep <= t_end]
-                for chn, prn in enumerate(sorted(tracked[-1] if tracked else ())):
-                    words = self._subframes(prn, week, frame_tow)
-                    if words is None:
-                        continue
-                    data = ubx.encode_sfrbx(ubx.SfrbxRaw(0, prn, 0, 0, chn, 2, tuple(words[sub_id - 1])))
-                    out.append((t_end + 0.08, len(out), r, data))
-        else:
-            nxt = self.snv_next[r]
-            for prn in sorted(self.tracked[r]):
-                t_due = nxt[prn]
-                while t_due < t1_s:
-                    week, tow = gps_time_add(self.week0, self.tow0, t_due)
-                    eph = self.con.ephemeris(prn, week, tow)
-                    if eph is not None:
-                        data = ashtech.encode_snv(ashtech.snv_from_ephemeris(eph, math.floor(tow)))
-                        out.append((t_due, len(out), r, data))
-                    t_due += SNV_PERIOD_S
-                nxt[prn] = t_due
-
-    def _send_frame_history(self, r: str, t_s: float, out):
-        week, tow = gps_time_add(self.week0, self.tow0, 0.0)
-        frame_tow = math.floor(tow / 30.0) * 30.0 - 30.0
-        geo = self.tracked_hist[r][0][1] if self.tracked_hist[r] else {}
-        for chn, prn in enumerate(sorted(geo)):
-            words = self._subframes(prn, week, frame_tow)
-            if words is None:
-                continue
-            for sub in words:
-                data = ubx.encode_sfrbx(ubx.SfrbxRaw(0, prn, 0, 0, chn, 2, tuple(sub)))
-                out.append((t_s, len(out), r, data))
 
 
 def send_can_records(bus, data: bytes) -> int:

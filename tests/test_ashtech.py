@@ -14,7 +14,7 @@ from hypothesis import given, settings, strategies as st
 from core.constants import C_MPS
 from core.frames import GnssEpoch, KeplerEphemeris, ReceiverPosition, SatObservation
 from drivers.gnss import ashtech as A
-from drivers.gnss import lnav
+from drivers.gnss import lnav, nmea_scan
 from drivers.parser import REQUIRED_COUNTERS, FrameParser
 from drivers.gnss.ubx import decode_sfrbx
 
@@ -342,4 +342,4 @@ def test_configure_hook_passes_the_port_letter():
     fake.parser.config_thread.join(5)
     assert fake.parser.config_status["state"] == "ok"
     assert fake.lines == [c.rstrip(b"\r\n") for c in A.enable_commands("B", 1)]
-    assert fake.lines[1] == b"$PASHS,RAW,MCA,B,ON*" + b"%02X" % A.nmea_scan.checksum(b"PASHS,RAW,MCA,B,ON")
+    assert fake.lines[1] == b"$PASHS,RAW,MCA,B,ON*" + b"%02X" % nmea_scan.checksum(b"PASHS,RAW,MCA,B,ON")

@@ -3,10 +3,12 @@ rules, and replay of a simulated recording (the IMU decoder and its clock fit ha
 tests: tests/test_imu_decoder.py, tests/test_imu_clock.py)."""
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
+import drivers.gnss
 from core.attitude import AttitudeEstimator
 from core.frames import GYRO_DTYPE
 from drivers.imu.bridge import BridgeParser
@@ -63,9 +65,8 @@ class Spy:
 
 
 def test_loop_orders_aux_before_later_gyro_and_holds_gnss_back(monkeypatch):
-    import service.pipeline as sp
-    monkeypatch.setitem(sp.GNSS_DRIVERS, "ubx", "tests.test_pipeline")
-    cfg = from_dict({"imu": {"port": "loop://"}, "gnss": {"a": {"type": "ubx", "port": "loop://"}},
+    monkeypatch.setitem(drivers.gnss.RECEIVERS, "stand-in", "tests.test_pipeline")
+    cfg = from_dict({"imu": {"port": "loop://"}, "gnss": {"a": {"type": "stand-in", "port": "loop://"}},
                      "output": {"attitude_decimation": 2}})
     spy = Spy()
     p = Pipeline(cfg, estimator=spy)
@@ -85,6 +86,11 @@ def test_loop_orders_aux_before_later_gyro_and_holds_gnss_back(monkeypatch):
 
 def parser(receiver_id):                                  # the stand-in GNSS driver module
     return BridgeParser()
+
+
+@dataclass(frozen=True)
+class Options:                                            # its keys of [gnss.x]: none
+    pass
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,6 @@
 """What the GNSS receiver drivers (``drivers.gnss.ubx``, ``drivers.gnss.ashtech``) share: the daemon hooks.
 
-The daemon finds a receiver type's driver module through ``service.pipeline.GNSS_DRIVERS``
+The daemon finds a receiver type's driver module through ``drivers.gnss.RECEIVERS``
 (``"ubx"`` -> ``drivers.gnss.ubx``, ``"ashtech"`` -> ``drivers.gnss.ashtech``). Each module provides
 
 * ``parser(receiver_id)`` -> its incremental parser (``drivers.parser.FrameParser``);
