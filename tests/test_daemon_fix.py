@@ -69,10 +69,14 @@ def test_daemon_publishes_fixed_gnss_heading(tmp_path, free_port, write_config, 
             t_first.setdefault("heading", time.monotonic())
 
     with Subscription(zport, "compass/test/**", on_message=mark_first) as sub:
+        # The daemon first, and the simulator only once this subscriber hears the daemon: a
+        # fix published before the subscriber's link is up would be missed here, and the
+        # check "nothing gnss_fixed before the first fixed epoch" would judge a later one.
+        daemon = compass("run", "--config", cfg)
+        assert sub.wait(lambda got: got["status"], 60), "no status from the daemon"
         sim = compass("sim", "--scenario", scen)
         wait_ready(sim)
         t_sim = time.monotonic()
-        daemon = compass("run", "--config", cfg)
         sub.wait(lambda got: sum(f["state"] == "fixed" for f in got["fix"]) >= FIXED_EPOCHS and got["status"], 90)
     got = sub.samples
     assert daemon.poll() is None, daemon.stderr.read()
@@ -87,8 +91,8 @@ def test_daemon_publishes_fixed_gnss_heading(tmp_path, free_port, write_config, 
     with_dd = [f for f in fixes if f["satellites"] >= 5]
     assert fixed[0]["search_s"] <= 3.0 and first <= fixes.index(with_dd[0]) + 3
     print(f"\nfirst fixed heading {t_first['heading'] - t_first['dd']:.2f} s after the first epoch with "
-          f"double differences, {t_first['heading'] - t_sim:.1f} s after the simulator was ready (daemon "
-          f"start, warm-up and the broadcast ephemerides, 18-30 s of subframes, included); epochs before "
+          f"double differences, {t_first['heading'] - t_sim:.1f} s after the simulator was ready (the "
+          f"daemon's port back-off and the broadcast ephemerides included); epochs before "
           f"the first fix: {first}, search {fixed[0]['search_s']} s")
     truth = [json.loads(line) for line in (tmp_path / "truth.jsonl").read_text().splitlines()]
     epochs = {round(r["tow_s"]): r for r in truth if r["type"] == "epoch"}
