@@ -21,7 +21,7 @@ from service.config import ConfigError
 from sim.source import TRUTH
 
 # scenario ``source = NAME`` -> module with from_scenario(data, file)
-SOURCES = {"basic": "sim.basic", "world": "sim.world"}
+SOURCES = {"yaw_profile": "sim.yaw_profile", "world": "sim.world"}
 
 RECORD_T0_NS = 1_000_000_000_000        # time origin of --record runs (deterministic)
 INPUT_POLL_NS = 100_000_000
@@ -43,7 +43,7 @@ def load_source(path: str):
         raise ConfigError(path, "(file)", f"a readable TOML file ({e.strerror})") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(path, "(syntax)", f"valid TOML ({e})") from None
-    name = data.pop("source", "basic")
+    name = data.pop("source", "yaw_profile")
     if name not in SOURCES:
         raise ConfigError(path, "source", "one of " + ", ".join(repr(s) for s in SOURCES))
     return importlib.import_module(SOURCES[name]).from_scenario(data, path)

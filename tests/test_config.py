@@ -20,7 +20,7 @@ def test_shipped_configs_validate(name):
 def test_sim_config_matches_the_sim_scenarios():
     from sim.cli import load_source
     cfg = load(REPO / "config" / "sim.toml")
-    for scen in ("skeleton.toml", "paper-static.toml"):
+    for scen in ("yaw-profile.toml", "paper-static.toml"):
         src = load_source(str(REPO / "sim" / "scenarios" / scen))
         assert src.ports["imu"] == cfg.imu.port
 

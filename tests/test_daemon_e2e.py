@@ -12,7 +12,7 @@ import numpy as np
 from procs import Subscription, sigterm, wait_ready
 
 SCENARIO = """
-source = "basic"
+source = "yaw_profile"
 [scenario]
 name = "e2e"
 duration_s = 0.0

@@ -517,7 +517,7 @@ def test_config_example_uncommented_is_valid(name):
 # ---- the daemon -------------------------------------------------------------------------------
 
 DAEMON_SCENARIO = """
-source = "basic"
+source = "yaw_profile"
 [scenario]
 name = "nmea"
 duration_s = 0.0

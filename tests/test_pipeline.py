@@ -16,7 +16,7 @@ from drivers.recording import RecordingReader
 from service.config import from_dict
 from service.pipeline import GNSS_HOLDOFF_NS, Pipeline
 from service.replay import replay
-from sim.basic import BasicScenario, BasicSource, Segment, YawProfile
+from sim.yaw_profile import YawProfileScenario, YawProfileSource, Segment, YawProfile
 from sim.cli import main as sim_main
 
 
@@ -98,7 +98,7 @@ def recording(tmp_path_factory):
     d = tmp_path_factory.mktemp("simrec")
     scen = d / "s.toml"
     scen.write_text("""
-        source = "basic"
+        source = "yaw_profile"
         [scenario]
         duration_s = 6.0
         seed = 7
@@ -156,7 +156,7 @@ def test_replay_of_simulated_recording_is_deterministic_and_follows_truth(record
 
 
 def test_source_is_seeded():
-    sc = BasicScenario(profile=[Segment(1.0, 5.0)])
-    a = list(BasicSource(sc).events(0, 0.5))
-    b = list(BasicSource(sc).events(0, 0.5))
+    sc = YawProfileScenario(profile=[Segment(1.0, 5.0)])
+    a = list(YawProfileSource(sc).events(0, 0.5))
+    b = list(YawProfileSource(sc).events(0, 0.5))
     assert a == b and [e.t_ns for e in a] == sorted(e.t_ns for e in a)

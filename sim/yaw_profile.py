@@ -1,4 +1,4 @@
-"""The walking skeleton's simulated hardware: a levelled tripod turning to a scripted yaw-rate
+"""Simulated IMU-only hardware: a levelled tripod turning to a scripted yaw-rate
 profile, seen by three ADIS16255 gyro chips, an SCA3000 accelerometer and an HMC5843
 magnetometer behind the IMU bridge.
 
@@ -12,7 +12,7 @@ time axis. Measured rate = true rate + bias + white noise (seeded), quantised by
 
 Scenario file (TOML; every key validated like the daemon's configuration)::
 
-    source = "basic"
+    source = "yaw_profile"
     [scenario]   name, duration_s, seed, rate_hz, initial_yaw_deg, repeat
     [ports]      imu = "run/sim/imu"          # symlink made to the pty slave
     [truth]      path = "run/sim/truth.jsonl", rate_hz = 50
@@ -41,7 +41,7 @@ MAG_NED_UT = (20.0, 0.0, 45.0)      # a mid-latitude field (north, east, down), 
 
 @dataclass(frozen=True)
 class ScenarioInfo:
-    name: str = "basic"
+    name: str = "yaw_profile"
     duration_s: float = 60.0
     seed: int = 0
     rate_hz: float = 265.0
@@ -82,7 +82,7 @@ class Segment:
 
 
 @dataclass(frozen=True)
-class BasicScenario:
+class YawProfileScenario:
     scenario: ScenarioInfo = field(default_factory=ScenarioInfo)
     ports: dict[str, str] = field(default_factory=lambda: {"imu": ""})
     truth: TruthOutput = field(default_factory=TruthOutput)
@@ -122,8 +122,8 @@ class YawProfile:
         return yaw, 0.0                          # past the end of a non-repeating profile
 
 
-class BasicSource:
-    def __init__(self, sc: BasicScenario):
+class YawProfileSource:
+    def __init__(self, sc: YawProfileScenario):
         self.sc = sc
         self.ports = dict(sc.ports)
         self.truth_path = sc.truth.path or None
@@ -164,5 +164,5 @@ class BasicSource:
             k += 1
 
 
-def from_scenario(data: dict, file: str) -> BasicSource:
-    return BasicSource(build(BasicScenario, data, file))
+def from_scenario(data: dict, file: str) -> YawProfileSource:
+    return YawProfileSource(build(YawProfileScenario, data, file))
