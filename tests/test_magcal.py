@@ -15,7 +15,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from core.magcal import MagCalibration, MagCalParams, field_dip, fit_ellipse, level_field, mag_yaw
+from core.mag_iron import fit_ellipse
+from core.magcal import MagCalibration, MagCalParams, field_dip, level_field, mag_yaw
 from core.params import ParamError
 from core.rotation import wrap_pi
 
