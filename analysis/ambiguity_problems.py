@@ -21,9 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from core.constants import LAMBDA_L1_M
-from core.gnss.fixed_baseline import select_primary
 from analysis.shared_data import real_data
+from core.constants import LAMBDA_L1_M
+from core.geodesy import ecef_to_enu, geodetic_to_ecef
+from core.gnss.fixed_baseline import select_primary
+from core.gnss.orbit import EphemerisStore, sat_state
+from drivers.gnss.rinex import read_nav
 
 SITE_DIR = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / \
     "septentrio_2rx_1m_static_matrtklib"
@@ -39,10 +42,6 @@ def _site_dir() -> Path:
 
 def site_skies(step_s: float = 300.0, mask_deg: float = 10.0) -> list[tuple[np.ndarray, np.ndarray]]:
     """[(los_enu (k, 3), elevation_rad (k,)), ...] at the real site, every ``step_s``."""
-    from core.geodesy import ecef_to_enu, geodetic_to_ecef
-    from core.gnss.orbit import EphemerisStore, sat_state
-    from drivers.gnss.rinex import read_nav
-
     d = _site_dir()
     lat, lon, h = (float(v) for v in (d / "base_position.txt").read_text().split()[:3])
     rx = geodetic_to_ecef(math.radians(lat), math.radians(lon), h)

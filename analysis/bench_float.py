@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -27,6 +26,7 @@ from core.gnss.dd import DdBuilder, DdEpoch, DdParams, dd_covariance, pair_epoch
 from core.gnss.fixed_baseline import select_primary, solve_fixed
 from core.gnss.float_filter import FloatFilter, FloatFilterParams
 from analysis.shared_data import real_data
+from drivers.gnss.rinex import read_nav, read_obs
 
 SEPT = real_data('septentrio_2rx_1m_static_matrtklib')
 
@@ -87,7 +87,6 @@ def run(quick: bool = False) -> list[dict]:
                  "n": len(times)})
 
     if (SEPT / "base.obs").exists():
-        from drivers.gnss.rinex import read_nav, read_obs
         store = read_nav(SEPT / "base.nav").ephemeris_store()
         pairs = list(pair_epochs(read_obs(SEPT / "base.obs", "a").epochs,
                                  read_obs(SEPT / "rover.obs", "b").epochs))

@@ -22,6 +22,7 @@ import time
 import numpy as np
 
 from analysis.ambiguity_problems import baseline_enu, random_sky, single_epoch_problem
+from core.gnss.ambiguity import constrained_search, ils_search, lambda_search, warm_up
 
 RTKLIB_GNSS_US = {6: 3.2, 10: 12.7, 15: 37.0, 20: 74.6}
 
@@ -47,7 +48,6 @@ def best_us(fn, reps: int) -> float:
 
 
 def run(quick: bool = False) -> list[dict]:
-    from core.gnss.ambiguity import constrained_search, ils_search, lambda_search, warm_up
 
     warm_up()
     try:

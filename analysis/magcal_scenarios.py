@@ -49,12 +49,16 @@ from core.attitude import AttitudeFilter, AttitudeParams
 from core.magcal import MagCalibration, MagCalParams, level_field, mag_yaw
 from core.rotation import wrap_pi
 from core.wmm import local_field
+from service.config import from_dict
+from service.pipeline import Pipeline
+from service.replay import replay
 from sim.scenario import load_scenario, parse_gpst
 from sim.sensors import (DEG, AccelParams, ErrorChain, GaussMarkov, GyroParams, MagDisturbance,
                          MagParams, accel_truth_mps2, disturbance_ned_ut, gyro_truth_rps, mag_distort,
                          mag_truth_ut, normal_gravity_mps2)
+from sim.source import TRUTH
 from sim.trajectory import Trajectory, dcm_bn, hand_rotation_moves, tremor_terms
-from sim.world import build_trajectory
+from sim.world import WorldSource, build_trajectory
 
 LAT, LON, H_M, YEAR = math.radians(49.01), math.radians(8.41), 115.0, 2026.95
 IMU_RATE_HZ = 265.0
@@ -265,12 +269,6 @@ def run_fusion(sim_file: str) -> FusionRun:
     """A simulator scenario through the daemon's pipeline and fusion, as ``compass replay`` runs
     a recording: real GNSS observations, the fixer (float filter, Extended LAMBDA, integrity),
     the inertial filter and the aiding switch; the error against the scenario's truth."""
-    from service.config import from_dict
-    from service.pipeline import Pipeline
-    from service.replay import replay
-    from sim.source import TRUTH
-    from sim.world import WorldSource
-
     data = tomllib.loads(Path(sim_file).read_text())
     data.pop("source", None)
     sc = load_scenario(data, sim_file)

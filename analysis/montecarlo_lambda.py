@@ -27,6 +27,7 @@ import time
 import numpy as np
 
 from analysis.ambiguity_problems import baseline_enu, single_epoch_problem, site_skies
+from core.gnss.ambiguity import constrained_search, ils_search, warm_up
 from core.gnss.ambiguity.params import AmbiguityParams
 
 DEG = math.pi / 180.0
@@ -43,8 +44,6 @@ SWEEP = (2.0, 3.0, 5.0, 10.0)
 
 def trial(los, el, rng, k: int):
     """One epoch with k satellites: per mode (best correct, ratio, nodes)."""
-    from core.gnss.ambiguity import constrained_search, ils_search
-
     idx = rng.choice(len(los), k, replace=False)
     yaw, pitch = rng.uniform(0.0, 2 * math.pi), rng.uniform(-5, 5) * DEG
     pr = single_epoch_problem(los[idx], el[idx], baseline_enu(0.2, yaw, pitch), rng,
@@ -70,7 +69,6 @@ def trial(los, el, rng, k: int):
 
 
 def run(trials: int, seed: int = 1, sats=SATS) -> dict:
-    from core.gnss.ambiguity import warm_up
 
     warm_up()
     skies = site_skies(step_s=60.0)

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from pygeomag import GeoMag
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,6 @@ class LocalField:
 
 @lru_cache(maxsize=1)
 def _model():
-    from pygeomag import GeoMag
     return GeoMag()
 
 

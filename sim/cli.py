@@ -18,6 +18,7 @@ from pathlib import Path
 
 from drivers.recording import RecordingWriter
 from service.config import ConfigError
+from sim.ports import open_ports
 from sim.source import TRUTH
 
 # scenario ``source = NAME`` -> module with from_scenario(data, file)
@@ -90,7 +91,6 @@ def _record(src, directory, duration, truth) -> int:
 
 
 def _realtime(src, duration, truth) -> int:
-    from sim.ports import open_ports
 
     stop = []
 
