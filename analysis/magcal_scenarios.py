@@ -187,7 +187,7 @@ def run(spec: ScenarioSpec, aiding: AidingParams | None = None) -> Run:
     st = traj.state(t_imu)
     c_bn = dcm_bn(st.euler_rad)
     gp, ap, mp = w.gyro, w.accel, w.mag
-    gyro = ErrorChain(gp, _streams(rng), IMU_RATE_HZ, float(gp.range_dps))
+    gyro = ErrorChain(gp, _streams(rng), IMU_RATE_HZ, gp.options.full_scale)
     acc = ErrorChain(ap, _streams(rng), IMU_RATE_HZ, 3 * 9.80665)
     g_rps = gyro.sample(gyro_truth_rps(c_bn, st.omega_nb_b_rps, w.lat_rad, gp.earth_rate) / DEG).value * DEG
     f_mps2 = acc.sample(accel_truth_mps2(c_bn, st.omega_nb_b_rps, st.omega_dot_b_rps2,
@@ -198,9 +198,9 @@ def run(spec: ScenarioSpec, aiding: AidingParams | None = None) -> Run:
             g_rps[:, i] = np.nan
         if i not in acc_axes:
             f_mps2[:, i] = np.nan
-    t_mag = np.arange(1, int(w.duration_s * mp.rate_hz) + 1) / mp.rate_hz
+    t_mag = np.arange(1, int(w.duration_s * mp.options.rate_hz) + 1) / mp.options.rate_hz
     h_ned = wmm.field_ned_ut[None, :] + disturbance_ned_ut(mp.disturbances, t_mag)
-    magc = ErrorChain(mp, _streams(rng), mp.rate_hz, math.inf, white_sd=mp.white_sd)
+    magc = ErrorChain(mp, _streams(rng), mp.options.rate_hz, math.inf, white_sd=mp.white_sd)
     m_ut = magc.sample(mag_distort(mp, mag_truth_ut(dcm_bn(traj.state(t_mag).euler_rad), h_ned))).value
     # ---- GNSS compass heading: truth + white + Gauss-Markov ----
     t_gnss = np.arange(1.0, w.duration_s)

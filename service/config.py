@@ -5,9 +5,10 @@ outside its allowed range raises :class:`ConfigError`, whose one-line message na
 the dotted key and what was expected; ``compass run`` prints it and exits with status 2.
 
 A table whose meaning depends on one of its keys (``[gnss.x]`` on ``type``, a receiver type
-of ``drivers.gnss.RECEIVERS``) holds that variant's keys beside its own: the dataclass has an
-:func:`options_field`, which :func:`build` fills with the variant's options dataclass made
-from the remaining keys of the same table.
+of ``drivers.gnss.RECEIVERS``; ``[imu.gyro]`` on ``chip``, of ``drivers.imu.CHIPS``) holds
+that variant's keys beside its own: the dataclass has a ``core.params.options_field``, which
+:func:`build` fills with the variant's options dataclass made from the remaining keys of the
+same table.
 
 Service-level sections (ports, zenoh, recorder, state) are defined here. Algorithm sections
 are the parameter dataclasses of the core, listed in :data:`SECTIONS` as ``module:Class``;
@@ -23,9 +24,9 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Literal
+from typing import Any, Literal
 
-from core.params import ParamError, check
+from core.params import ParamError, Variant, check, fill_options, options_field
 from drivers.gnss import RECEIVERS, receiver_driver
 from drivers.imu.decoder import AccSettings, GyroSettings, MagSettings
 from drivers.imu.clock import ImuClockParams
@@ -62,22 +63,6 @@ class ZenohConfig:
                           "loopback endpoints (tcp/127.0.0.1:PORT) unless allow_non_loopback = true")
 
 
-@dataclass(frozen=True)
-class Variant:
-    """How :func:`build` finds the options dataclass of a table's variant (:func:`options_field`)."""
-
-    selector: str                                # the field naming the variant, e.g. "type"
-    choices: Callable[[], Iterable[str]]         # the names it may take
-    options_class: Callable[[str], type]         # name -> the dataclass of that variant's keys
-
-
-def options_field(variant: Variant):
-    """A dataclass field for the options of the variant named by ``variant.selector``: built
-    by :func:`build` from the table's keys that are not the dataclass's own; None until then
-    (the dataclass's ``__post_init__`` fills in the variant's defaults)."""
-    return field(default=None, metadata={"variant": variant})
-
-
 RECEIVER_OPTIONS = Variant("type", lambda: RECEIVERS, lambda name: receiver_driver(name).Options)
 
 
@@ -100,9 +85,7 @@ class GnssReceiverConfig:
         check(bool(self.port), "port", "a device path or pyserial URL")
         check(0.05 <= self.config_timeout_s <= 30.0, "config_timeout_s", "0.05..30 s")
         check(0 <= self.config_retries <= 10, "config_retries", "an integer 0..10")
-        check(self.type in RECEIVERS, "type", "one of " + ", ".join(map(repr, RECEIVERS)))
-        if self.options is None:
-            object.__setattr__(self, "options", RECEIVER_OPTIONS.options_class(self.type)())
+        fill_options(self)
 
     def configure_options(self) -> dict:
         """Keyword options for the driver's ``configure(reader, **options)`` hook."""

@@ -58,10 +58,9 @@ import numpy as np
 from core.constants import C_MPS, LAMBDA_L1_M
 from core.frames import GnssEpoch, ReceiverPosition, SatObservation
 from core.geodesy import enu_rotation, geodetic_to_ecef
-from core.params import check
+from core.params import Variant, check, fill_options, options_field
 from core.gnss.spp import klobuchar_delay_m, saastamoinen_delay_m
 from drivers.gnss import RECEIVERS, receiver_driver
-from service.config import Variant, options_field
 from sim.constellation import Constellation, SatTrack, gps_time_add
 from sim.trajectory import NED_TO_ENU, Trajectory, dcm_bn
 
@@ -112,9 +111,7 @@ class ReceiverParams:
     options: Any = options_field(SIMULATED_RECEIVER_OPTIONS)
 
     def __post_init__(self):
-        check(self.type in RECEIVERS, "type", "one of " + ", ".join(map(repr, RECEIVERS)))
-        if self.options is None:
-            object.__setattr__(self, "options", SIMULATED_RECEIVER_OPTIONS.options_class(self.type)())
+        fill_options(self)
         check(self.baudrate >= 9600, "baudrate", "a baud rate >= 9600")
         check(abs(self.measurement_time_offset_s) <= 0.1, "measurement_time_offset_s", "|offset| <= 0.1 s")
         check(0.0 <= self.output_latency_s < 0.9, "output_latency_s", "0 .. 0.9 s")

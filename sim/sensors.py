@@ -21,6 +21,11 @@ device drivers' encoders do: that is where quantisation and the 14/13/12-bit lim
 * scale factor and misalignment (small-angle cross-axis terms),
 * range saturation at the device's measurement range (the sample is flagged).
 
+Which chip each sensor is, and the chip's own settings (range, gain, data rate), are the same
+``chip`` key and chip keys as in the daemon's ``[imu.gyro|acc|mag]`` (``drivers.imu.CHIPS``):
+the chip's ``Options``, whose ``full_scale`` is the range the model saturates at and, for the
+magnetometer, ``rate_hz`` its output rate.
+
 Gyroscopes also sense the Earth's rotation (``earth_rate``). The accelerometer senses the
 specific force ``f = -C_n^b g^n`` (paper eq. (16)) plus the lever-arm terms of the rotation
 ``w' x r + w x (w x r)`` if it sits ``r`` away from the rotation centre. The magnetometer
@@ -37,12 +42,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
 
 from core.constants import OMEGA_E_RPS
-from core.params import check
+from core.params import check, fill_options, options_field
+from drivers.imu import chip_variant
 
 DEG = math.pi / 180.0
 GM_ADEV_PEAK = 0.6183          # max of the Allan deviation of a unit-variance GM process
@@ -83,7 +90,6 @@ class GyroParams(SensorErrors):
     """ADIS16255, units deg/s. Defaults: datasheet figures (bias stability 0.016 deg/s,
     angle random walk 3.6 deg/sqrt(h) = 0.06 deg/s/sqrt(Hz), 50 Hz bandwidth)."""
 
-    range_dps: int = 320                             # 80, 160 or 320 (GYRO_OUT scale follows)
     bias_sd: float = 0.3
     bias_instability: float = 0.016
     bias_instability_tau_s: float = 100.0
@@ -94,10 +100,12 @@ class GyroParams(SensorErrors):
     earth_rate: bool = True
     temperature_c: float = 25.0                      # TEMP_OUT (constant)
     internal_rate_hz: float = 0.0                    # chip's own sample rate; 0 = every bridge tick is new
+    chip: str = "adis16255"                          # drivers.imu.CHIPS; its keys (range_dps ...) in options
+    options: Any = options_field(chip_variant("gyro"))
 
     def __post_init__(self):
         super().__post_init__()
-        check(self.range_dps in (80, 160, 320), "range_dps", "80, 160 or 320")
+        fill_options(self)
         check(self.internal_rate_hz >= 0.0, "internal_rate_hz", "a rate >= 0 Hz")
 
 
@@ -113,9 +121,12 @@ class AccelParams(SensorErrors):
     scale_sd: float = 0.01
     misalignment_sd_rad: float = 0.003
     lever_arm_m: tuple[float, float, float] = (0.0, 0.0, 0.0)   # from the rotation centre, body axes
+    chip: str = "sca3000"                            # drivers.imu.CHIPS; its keys in options
+    options: Any = options_field(chip_variant("acc"))
 
     def __post_init__(self):
         super().__post_init__()
+        fill_options(self)
         check(_vec3(self.lever_arm_m), "lever_arm_m", "three finite numbers")
 
 
@@ -139,8 +150,6 @@ class MagParams(SensorErrors):
     """HMC5843, units microtesla. Hard/soft iron give an uncalibrated heading error of
     about 15-20 deg at mid latitudes, the size the paper shows (Figures 6 and 7)."""
 
-    rate_hz: float = 10.0                            # data output rate (device default)
-    gain_counts_per_gauss: int = 1300
     noise_density: float = 0.0
     white_sd: float = 0.35                           # per-sample noise (half the 7 mGa resolution)
     hard_iron_ut: tuple[float, float, float] = (3.0, -7.5, 4.0)
@@ -149,11 +158,12 @@ class MagParams(SensorErrors):
                                                     (0.0, 0.0, 1.0))
     disturbances: tuple[MagDisturbance, ...] = ()
     field_ned_ut: tuple[float, float, float] | None = None   # override of the WMM field
+    chip: str = "hmc5843"                            # drivers.imu.CHIPS; its keys (rate_hz, gain) in options
+    options: Any = options_field(chip_variant("mag"))
 
     def __post_init__(self):
         super().__post_init__()
-        check(self.rate_hz in (0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0), "rate_hz",
-              "an HMC5843 data rate: 0.5, 1, 2, 5, 10, 20 or 50 Hz")
+        fill_options(self)
         check(self.white_sd >= 0.0, "white_sd", "a number >= 0")
         check(_vec3(self.hard_iron_ut), "hard_iron_ut", "three finite numbers")
         check(all(_vec3(r) for r in self.soft_iron) and len(self.soft_iron) == 3, "soft_iron",

@@ -36,10 +36,9 @@ import numpy as np
 from core.wmm import local_field
 from drivers.gnss import receiver_driver
 from drivers.gnss.simulated import SimulatedEpoch
-from drivers.imu.adis16255 import Diag
 from drivers.imu.bridge import encode_frame
 from drivers.imu.can_bridge import CAN_EFF_FLAG, CAN_EFF_MASK, RECORD, RECORD_LEN, can_id, encode_payload, encode_record
-from drivers.imu.decoder import GyroSettings, ImuEncoder, MagSettings
+from drivers.imu.decoder import AccSettings, GyroSettings, ImuEncoder, MagSettings
 from drivers.gnss.lnav import ephemeris_from_subframes, subframes_from_ephemeris, transmission_week
 from sim import truth as truth_rows
 from sim.constellation import Constellation, gps_time_add
@@ -188,18 +187,20 @@ class _Generator:
         self.n_epoch = 0
         # ---- IMU ----
         im = sc.imu
-        self.encoder = ImuEncoder(im.setup, GyroSettings(range_dps=im.gyro.range_dps),
-                                  mag=MagSettings(gain_counts_per_gauss=im.mag.gain_counts_per_gauss,
-                                                  rate_hz=im.mag.rate_hz))
+        # the chips the scenario names, configured as it says (drivers.imu.CHIPS)
+        self.encoder = ImuEncoder(im.setup, GyroSettings(chip=im.gyro.chip, options=im.gyro.options),
+                                  AccSettings(chip=im.accel.chip, options=im.accel.options),
+                                  MagSettings(chip=im.mag.chip, options=im.mag.options))
         self.rate = im.bridge.rate_hz
         brng = stream(seed, "bridge")
         self.clock_ppm = im.bridge.clock_ppm if im.bridge.clock_ppm is not None else brng.standard_normal() * 20.0
         self.t_us0 = im.bridge.t_us0 if im.bridge.t_us0 is not None else int(brng.integers(0, 2 ** 32))
         self.latency_rng = stream(seed, "imu.latency")
         self.mag_latency_rng = stream(seed, "mag.latency")
-        self.gyro = ErrorChain(im.gyro, streams(seed, "gyro"), self.rate, float(im.gyro.range_dps))
-        self.accel = ErrorChain(im.accel, streams(seed, "accel"), self.rate, 3.0 * 9.80665)
-        self.mag = ErrorChain(im.mag, streams(seed, "mag"), im.mag.rate_hz, math.inf, white_sd=im.mag.white_sd)
+        self.gyro = ErrorChain(im.gyro, streams(seed, "gyro"), self.rate, im.gyro.options.full_scale)
+        self.accel = ErrorChain(im.accel, streams(seed, "accel"), self.rate, im.accel.options.full_scale)
+        self.mag = ErrorChain(im.mag, streams(seed, "mag"), im.mag.options.rate_hz, im.mag.options.full_scale,
+                              white_sd=im.mag.white_sd)
         self.g = normal_gravity_mps2(self.lat, self.h)
         start = parse_gpst(sc.scenario.start_gpst)
         self.field_ned = (np.asarray(im.mag.field_ned_ut) if im.mag.field_ned_ut is not None
@@ -274,8 +275,7 @@ class _Generator:
                 self.last_gyro_dps = rates[i]
                 sat = tuple(bool(x) for x in gyro.saturated[i])
                 frames = self.encoder.gyro_frames(int(t_us[i]), rates[i] * DEG, im.gyro.temperature_c,
-                                                  new_data=bool(new_data[i]), alarm=sat,
-                                                  diag=tuple(int(Diag.OVERRANGE) if x else 0 for x in sat))
+                                                  new_data=bool(new_data[i]), saturated=sat)
                 if self.encoder.has_acc:
                     frames.append(self.encoder.acc_frame(int(t_us[i]), acc.value[i]))
                 msgs.append((float(t[i]), 0, t[i] + lat_us[i] * 1e-6, self._bridge_bytes(frames)))
@@ -291,7 +291,7 @@ class _Generator:
 
     def _mag_block(self, t1_s, last, scale, msgs):
         im = self.sc.imu
-        mrate = im.mag.rate_hz
+        mrate = im.mag.options.rate_hz
         scale_m = mrate * scale
         j_end = int(math.floor(t1_s * scale_m))
         if not last and j_end / scale_m >= t1_s:

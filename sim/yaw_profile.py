@@ -31,7 +31,6 @@ import numpy as np
 
 from core.constants import G0_MPS2
 from core.params import check
-from drivers.imu import hmc5843
 from drivers.imu.decoder import ImuEncoder, to_bridge_bytes
 from service.config import build
 from sim.source import TRUTH, SimEvent
@@ -142,7 +141,7 @@ class YawProfileSource:
         rng = np.random.default_rng(sc.scenario.seed)
         bias = np.array(sc.gyro.bias_dps)
         enc = ImuEncoder("full", words_gyro=2)   # GYRO_OUT, TEMP_OUT (25 degC); acc, mag 4 words
-        mag_every = max(1, round(rate / hmc5843.RATE_DEFAULT_HZ))
+        mag_every = max(1, round(rate / enc.mag_settings.options.rate_hz))
         k = 0
         while k < n_ticks:
             t_s = k / rate

@@ -12,7 +12,7 @@ from core.frames import (ACC_DTYPE, FLAG_ALARM, FLAG_GAP, FLAG_OVERFLOW, FLAG_SA
                          GYRO_DTYPE, MAG_DTYPE)
 from core.params import ParamError
 from core.ring import Ring
-from drivers.imu import adis16255
+from drivers.imu import adis16255, hmc5843
 from drivers.imu.bridge import BridgeFrame, BridgeParser
 from drivers.imu.decoder import (AccCalibration, AccSettings, GyroCalibration, GyroSettings, ImuDecoder,
                          ImuEncoder, MagCalibration, MagSettings, SETUPS, axis_map_matrix,
@@ -76,17 +76,17 @@ def test_acc_and_mag_hand_computed():
 
 
 def test_mag_gain_setting():
-    dec, r = make("full", mag=MagSettings(gain_counts_per_gauss=970))
+    dec, r = make("full", mag=MagSettings(options=hmc5843.Options(gain_counts_per_gauss=970)))
     dec.feed(frame(0x30, 0, 1000, 485, 0, 0))          # 485 / 970 G = 0.5 G = 50 uT
     assert r["mag_ring"].read()[0]["field_ut"][0] == pytest.approx(50.0)
 
 
 def test_gyro_range_setting():
-    dec, r = make("full", gyro=GyroSettings(range_dps=160, dps_per_lsb_160=0.04))
+    dec, r = make("full", gyro=GyroSettings(options=adis16255.Options(range_dps=160, dps_per_lsb_160=0.04)))
     tick(dec, 0, 0, gz=0x8000 | 100)                   # 100 LSB * 0.04 = 4 deg/s (configured)
     assert r["gyro_ring"].read()[0]["rate_rps"][2] == pytest.approx(4.0 * DEG)
     with pytest.raises(ParamError):
-        GyroSettings(range_dps=100)
+        adis16255.Options(range_dps=100)
 
 
 # ---- set-ups (paper Table 1) ------------------------------------------------------------------

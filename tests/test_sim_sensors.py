@@ -13,7 +13,8 @@ import pytest
 from core.constants import OMEGA_E_RPS
 from core.wmm import local_field
 from drivers.imu.adis16255 import ND_BIT
-from drivers.imu.bridge import BridgeParser, GYRO_SENSORS
+from drivers.imu.adis16255 import SENSOR_GYRO_Z
+from drivers.imu.bridge import BridgeParser
 from sim.gnss import stream
 from sim.scenario import load_scenario
 from sim.sensors import (GM_ADEV_PEAK, ErrorChain, GyroParams, MagParams, allan_deviation,
@@ -113,7 +114,7 @@ def test_chip_internal_rate_repeats_samples():
     out = []
     gen._imu_block(0.0, 10.0, True, out)
     p = BridgeParser()
-    words = [f.words[0] for ev in out if ev.port == "imu" for f in p.feed(ev.data) if f.sensor_id == GYRO_SENSORS[2]]
+    words = [f.words[0] for ev in out if ev.port == "imu" for f in p.feed(ev.data) if f.sensor_id == SENSOR_GYRO_Z]
     stale = sum(1 for w in words if not w & ND_BIT)
     assert stale == pytest.approx(10 * (265 - 256), abs=3)
 
@@ -127,7 +128,7 @@ def test_gyro_over_range_raises_the_alarm_bits():
     out = []
     gen._imu_block(0.0, 3.0, True, out)
     p = BridgeParser()
-    z = [f.words for ev in out if ev.port == "imu" for f in p.feed(ev.data) if f.sensor_id == GYRO_SENSORS[2]]
+    z = [f.words for ev in out if ev.port == "imu" for f in p.feed(ev.data) if f.sensor_id == SENSOR_GYRO_Z]
     alarmed = [w for w in z if w[0] & EA_BIT]
     assert alarmed and all(w[2] & Diag.OVERRANGE for w in alarmed)
     assert max(abs(decode_gyro_out(w[0])[0]) for w in z) == pytest.approx(320.0, abs=0.04)

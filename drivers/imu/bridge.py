@@ -21,14 +21,15 @@ CRC-16/CCITT-FALSE: polynomial 0x1021, initial value 0xFFFF, no reflection, no f
 the check value of the ASCII string "123456789" is 0x29B1 (``binascii.crc_hqx(data, 0xFFFF)``).
 
 Sensor ids and their words (one frame per chip; all chips sampled on a tick carry the same
-``t_us``):
+``t_us``). Each chip module owns its ids and words (``SENSOR_IDS``, ``WORDS``; the chips are
+the rows of ``drivers.imu.CHIPS``); those of the chips the bridge carries today:
 
-    0x10, 0x11, 0x12  ADIS16255 gyroscope on body axis x, y, z: GYRO_OUT[, TEMP_OUT[, DIAG_STAT]]
+    0x10, 0x11, 0x12  ADIS16255 gyroscope on sensor axis x, y, z: GYRO_OUT[, TEMP_OUT[, DIAG_STAT]]
     0x20              SCA3000 accelerometer: X, Y, Z[, TEMP]
     0x30              HMC5843 magnetometer: X, Y, Z[, STATUS]
 
 The protocol itself is generic: the parser returns every well-formed frame whatever its
-sensor id; decoding the words is the job of the device modules (``drivers.imu.adis16255`` ...).
+sensor id; decoding the words is the job of the chip modules (``drivers.imu.decoder``).
 
 Parser behaviour (``drivers.parser.FrameParser``): bytes are scanned for the sync pair. A
 candidate whose version is not 1, whose ``n`` exceeds 16 or whose CRC does not match is
@@ -45,6 +46,7 @@ from __future__ import annotations
 import binascii
 import struct
 from dataclasses import dataclass
+
 from drivers.parser import SkipCounter
 
 SYNC = b"\xa5\x5a"
@@ -54,13 +56,6 @@ HEADER_LEN = 11                 # sync .. n
 CRC_LEN = 2
 MIN_FRAME_LEN = HEADER_LEN + CRC_LEN
 MAX_FRAME_LEN = HEADER_LEN + 2 * MAX_WORDS + CRC_LEN
-
-SENSOR_GYRO_X = 0x10
-SENSOR_GYRO_Y = 0x11
-SENSOR_GYRO_Z = 0x12
-SENSOR_ACCEL = 0x20
-SENSOR_MAG = 0x30
-GYRO_SENSORS = (SENSOR_GYRO_X, SENSOR_GYRO_Y, SENSOR_GYRO_Z)   # index = body axis x, y, z
 
 _HEAD = struct.Struct("<2sBBHIB")
 _CRC = struct.Struct("<H")

@@ -9,7 +9,8 @@ both transports.
 Identifier (29-bit extended, one frame per sensor chip per sample)::
 
     bits 28..24  prefix, default 0x01 (moves the whole range if the bus is shared)
-    bits 23..16  sensor id: 0x10 0x11 0x12 gyro x y z, 0x20 accelerometer, 0x30 magnetometer
+    bits 23..16  sensor id (``drivers.imu.bridge``): 0x10 0x11 0x12 gyro x y z, 0x20
+                 accelerometer, 0x30 magnetometer
     bits 15..0   sequence counter of that sensor (the full u16 of the serial frame)
 
     e.g. gyro z, seq 0x0102: 0x01120102; acceptance filter per sensor: mask 0x1FFF0000.
@@ -21,6 +22,10 @@ Data (little-endian)::
     bytes 0..1   t_us mod 2^16 (the low 16 bits of the serial frame's u32 timestamp)
     bytes 2..    the register words' significant bits, packed LSB first in word order;
                  the data length code tells how many of the optional words are present
+
+Which bits of a word are significant is the chip's (``CAN_FIELDS`` of its module, the rows of
+``drivers.imu.CHIPS``; a field is a list of (shift in the word, width) runs, or "signed13": a
+two's complement value sign-extended from bit 12); those of the chips today:
 
     sensor   words (significant bits)                                       DLC by word count
     gyro     GYRO_OUT 15..0 (16), TEMP_OUT 15,14,11..0 (14), DIAG_STAT 9..0   1: 4, 2: 6, 3: 7
@@ -52,7 +57,8 @@ import struct
 import time
 from typing import Any, Callable
 
-from drivers.imu.bridge import GYRO_SENSORS, SENSOR_ACCEL, SENSOR_MAG, BridgeFrame
+from drivers.imu import all_chip_drivers
+from drivers.imu.bridge import BridgeFrame
 from drivers.transport import PortReader
 
 ID_PREFIX_DEFAULT = 0x01
@@ -64,15 +70,9 @@ RECORD = struct.Struct("<IB3x8s")          # Linux struct can_frame (classic CAN
 RECORD_LEN = RECORD.size                   # 16
 T_MOD = 1 << 16
 
-# A field is a list of (shift in the word, width) runs; "signed13" sign-extends bit 12.
-_RUNS_16 = ((0, 16),)
-_GYRO_FIELDS = (_RUNS_16, ((0, 12), (14, 2)), ((0, 10),))
-_ACC_FIELDS = (((3, 13),),) * 3 + (((5, 9),),)
-_MAG_FIELDS = ("signed13",) * 3 + (((0, 2),),)
-
-FIELDS: dict[int, tuple] = {**{sid: _GYRO_FIELDS for sid in GYRO_SENSORS},
-                            SENSOR_ACCEL: _ACC_FIELDS, SENSOR_MAG: _MAG_FIELDS}
-MIN_WORDS = {**{sid: 1 for sid in GYRO_SENSORS}, SENSOR_ACCEL: 3, SENSOR_MAG: 3}
+# sensor id -> its chip's CAN fields (module docstring) and its fewest words
+FIELDS: dict[int, tuple] = {sid: chip.CAN_FIELDS for chip in all_chip_drivers() for sid in chip.SENSOR_IDS}
+MIN_WORDS = {sid: chip.WORDS[0] for chip in all_chip_drivers() for sid in chip.SENSOR_IDS}
 
 
 def _width(field) -> int:

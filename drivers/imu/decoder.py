@@ -1,12 +1,15 @@
 """IMU bridge frames -> calibrated body-frame gyro, accelerometer and magnetometer records.
 
 :class:`ImuDecoder` takes :class:`drivers.imu.bridge.BridgeFrame` objects (from the serial parser
-or the CAN parser, the same frames either way), decodes the register words with the device
-modules, maps the microcontroller timestamps to the host monotonic clock
-(:class:`drivers.imu.clock.ImuClock`), applies the calibration and pushes fixed-size records
-(``core.frames.GYRO_DTYPE`` / ``ACC_DTYPE`` / ``MAG_DTYPE``) into the rings.
+or the CAN parser, the same frames either way), decodes the register words with the reader of
+the chip that plays each role (``[imu.gyro|acc|mag] chip``, a row of ``drivers.imu.CHIPS``;
+the frame's sensor id says which chip sent it), maps the microcontroller timestamps to the host
+monotonic clock (:class:`drivers.imu.clock.ImuClock`), applies the calibration and pushes
+fixed-size records (``core.frames.GYRO_DTYPE`` / ``ACC_DTYPE`` / ``MAG_DTYPE``) into the rings.
+Everything here is the same for every chip of a role; what is the chip's is in its module.
 
-Word layouts per sensor id (``drivers.imu.bridge``; optional words in brackets)::
+Word layouts per sensor id of the default chips (``drivers.imu.bridge``; optional words in
+brackets)::
 
     0x10 0x11 0x12  ADIS16255 on body axis x, y, z   GYRO_OUT [, TEMP_OUT [, DIAG_STAT]]
     0x20            SCA3000-D01                      X, Y, Z [, TEMP]
@@ -19,7 +22,7 @@ z down)::
 
 ``A`` is the axis map, a signed permutation given as ``axes``: ``axes[i]`` names the body axis
 that sensor axis ``i`` points along, e.g. ``("x", "-y", "-z")`` for a chip mounted upside
-down. For the gyroscopes, sensor axis ``i`` is the chip with id ``0x10 + i``. ``bias`` is in
+down. For the ADIS16255 gyroscopes, sensor axis ``i`` is the chip with id ``0x10 + i``. ``bias`` is in
 body axes in the unit of its name (deg/s, m/s^2, microtesla), ``matrix`` corrects scale and
 misalignment. Units out: rad/s, m/s^2 (specific force: level and at rest the z axis reads
 about -9.81), microtesla.
@@ -30,12 +33,12 @@ The magnetometer is used in every set-up. A body axis whose value depends on an 
 sensor axis (through the matrix) is NaN too. Frames of chips that no used axis depends on
 are counted in ``ignored``.
 
-Gyro ticks: the three chips of one tick carry the same ``t_us``; their frames are grouped into
-one record, emitted as soon as every chip the set-up needs has arrived, or when a frame of a
-later tick arrives (then the missing axes are NaN). ND = 0 (a repeated register value) is
-counted in ``repeats`` and not used; EA = 1 or a DIAG_STAT fault sets ``FLAG_ALARM``, counts
-in ``alarms`` and shows in the status until that chip reports a clean sample again. An
-HMC5843 STATUS word with RDY = 0 is a repeat as well. Sequence gaps (per sensor id) set
+Gyro ticks: the gyro frames of one tick carry the same ``t_us``; they are grouped into one
+record, emitted as soon as every sensor axis the set-up needs has arrived, or when a frame of a
+later tick arrives (then the missing axes are NaN). A repeated reading (ADIS16255 ND = 0,
+HMC5843 STATUS RDY = 0) is counted in ``repeats`` and not used; a chip's alarm (ADIS16255 EA
+or a DIAG_STAT fault) sets ``FLAG_ALARM``, counts in ``alarms`` and shows in the status until
+that chip reports a clean sample again. Sequence gaps (per sensor id) set
 ``FLAG_GAP`` on the next record; repeated or stale sequence numbers are rejected.
 
 Every rejected frame is counted: ``rejected_unknown_sensor``, ``rejected_bad_length``,
@@ -46,14 +49,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
 from core.frames import FLAG_ALARM, FLAG_GAP, FLAG_OVERFLOW, FLAG_SATURATED
-from core.params import check
-from drivers.imu import adis16255, hmc5843, sca3000
-from drivers.imu.bridge import GYRO_SENSORS, SENSOR_ACCEL, SENSOR_MAG, BridgeFrame, encode_frame
+from core.params import check, fill_options, options_field
+from drivers.imu import chip_driver, chip_variant
+from drivers.imu.bridge import BridgeFrame, encode_frame
 from drivers.imu.clock import ImuClock, ImuClockParams, SeqTracker
 
 NAN = math.nan
@@ -71,12 +74,6 @@ SETUPS: dict[str, tuple[tuple[bool, bool, bool], tuple[bool, bool, bool]]] = {
     "yaw_only": ((False, False, True), (False, False, False)),
 }
 MAG_AXES = (True, True, True)
-
-_DIAG_OVERRANGE = int(adis16255.Diag.OVERRANGE)
-
-WORDS_GYRO = (1, 3)     # min, max number of words per sensor type
-WORDS_ACC = (3, 4)
-WORDS_MAG = (3, 4)
 
 
 # ---- configuration -----------------------------------------------------------------------
@@ -162,48 +159,39 @@ class MagCalibration(_AxisCalibration):
 
 @dataclass(frozen=True)
 class GyroSettings:
-    """ADIS16255 range (SENS_AVG, set on the chip by the bridge) and its scale.
+    """``[imu.gyro]``: the gyroscope chip (``drivers.imu.CHIPS``), its calibration, and the
+    chip's own keys (``options``: e.g. ``range_dps`` of the ADIS16255) in the same table."""
 
-    The +-80 and +-160 scales are UNVERIFIED for the ADIS16255 (halving per range step):
-    their defaults can be overridden here once the datasheet Rev. D table is checked.
-    """
-
-    range_dps: int = 320
-    dps_per_lsb_80: float = adis16255.GYRO_DPS_PER_LSB_DEFAULT[80]
-    dps_per_lsb_160: float = adis16255.GYRO_DPS_PER_LSB_DEFAULT[160]
+    chip: str = "adis16255"
     calibration: GyroCalibration = field(default_factory=GyroCalibration)
+    options: Any = options_field(chip_variant("gyro"))
 
     def __post_init__(self):
-        check(self.range_dps in adis16255.GYRO_RANGES_DPS, "range_dps", "one of 80, 160, 320")
-        check(0.001 <= self.dps_per_lsb_80 <= 1.0, "dps_per_lsb_80", "0.001..1 deg/s per LSB")
-        check(0.001 <= self.dps_per_lsb_160 <= 1.0, "dps_per_lsb_160", "0.001..1 deg/s per LSB")
-
-    @property
-    def dps_per_lsb(self) -> float:
-        return {80: self.dps_per_lsb_80, 160: self.dps_per_lsb_160,
-                320: adis16255.GYRO_DPS_PER_LSB_320}[self.range_dps]
+        fill_options(self)
 
 
 @dataclass(frozen=True)
 class AccSettings:
-    mg_per_lsb: float = sca3000.MG_PER_LSB_DEFAULT
+    """``[imu.acc]``: the accelerometer chip, its calibration and its own keys."""
+
+    chip: str = "sca3000"
     calibration: AccCalibration = field(default_factory=AccCalibration)
+    options: Any = options_field(chip_variant("acc"))
 
     def __post_init__(self):
-        check(0.01 <= self.mg_per_lsb <= 100.0, "mg_per_lsb", "0.01..100 mg per LSB")
+        fill_options(self)
 
 
 @dataclass(frozen=True)
 class MagSettings:
-    gain_counts_per_gauss: int = hmc5843.GAIN_DEFAULT_COUNTS_PER_GAUSS
-    rate_hz: float = hmc5843.RATE_DEFAULT_HZ
+    """``[imu.mag]``: the magnetometer chip, its calibration and its own keys."""
+
+    chip: str = "hmc5843"
     calibration: MagCalibration = field(default_factory=MagCalibration)
+    options: Any = options_field(chip_variant("mag"))
 
     def __post_init__(self):
-        check(self.gain_counts_per_gauss in hmc5843.GAINS_COUNTS_PER_GAUSS, "gain_counts_per_gauss",
-              "one of " + ", ".join(map(str, hmc5843.GAINS_COUNTS_PER_GAUSS)))
-        check(self.rate_hz in hmc5843.RATES_HZ, "rate_hz",
-              "one of " + ", ".join(f"{r:g}" for r in hmc5843.RATES_HZ) + " Hz")
+        fill_options(self)
 
 
 # ---- the calibrated linear map with NaN propagation -----------------------------------------
@@ -273,17 +261,21 @@ class ImuDecoder:
         a = axis_map_matrix(gyro.calibration.axes)
         self._temp_chip = [int(np.flatnonzero(a[i])[0]) for i in range(3)]
         self._gyro_needed = self._gyro_map.needed
-        self._dps_per_lsb = gyro.dps_per_lsb
-        self._range_dps = gyro.range_dps
-        self._rps_per_lsb = gyro.dps_per_lsb * DEG
-        self._mps2_per_lsb = sca3000.mps2_per_lsb(acc.mg_per_lsb)
-        self._ut_per_count = hmc5843.UT_PER_GAUSS / mag.gain_counts_per_gauss
+        # bridge sensor id -> (role, the chip's reader, sensor axes of its frames, (min, max) words)
+        self._sensors: dict[int, tuple[str, Any, tuple[int, ...], tuple[int, int]]] = {}
+        self._alarm_names: dict[int, str] = {}
+        for role, settings in (("gyro", gyro), ("acc", acc), ("mag", mag)):
+            chip = chip_driver(settings.chip, role)
+            reader = chip.Reader(settings.options)
+            for sid, axes in chip.SENSOR_IDS.items():
+                self._sensors[sid] = (role, reader, axes, chip.WORDS)
+                self._alarm_names[sid] = f"{role}_{'xyz'[axes[0]]}" if len(axes) == 1 else role
         if clock is None or isinstance(clock, ImuClockParams):
             clock = ImuClock(clock or ImuClockParams())
         self.clock = clock
         self.gyro_ring, self.acc_ring, self.mag_ring = gyro_ring, acc_ring, mag_ring
         self.notify = notify
-        self._seq = {sid: SeqTracker(16) for sid in (*GYRO_SENSORS, SENSOR_ACCEL, SENSOR_MAG)}
+        self._seq = {sid: SeqTracker(16) for sid in self._sensors}
         self._tick: _GyroTick | None = None
         self.counters = {k: 0 for k in COUNTER_NAMES}
         self._alarms: dict[str, list[str]] = {}
@@ -309,17 +301,12 @@ class ImuDecoder:
         c = self.counters
         c["frames"] += 1
         sid = frame.sensor_id
-        n = len(frame.words)
-        if sid in GYRO_SENSORS:
-            lo, hi = WORDS_GYRO
-        elif sid == SENSOR_ACCEL:
-            lo, hi = WORDS_ACC
-        elif sid == SENSOR_MAG:
-            lo, hi = WORDS_MAG
-        else:
+        sensor = self._sensors.get(sid)
+        if sensor is None:
             self._reject("rejected_unknown_sensor")
             return
-        if not lo <= n <= hi:
+        role, reader, axes, (lo, hi) = sensor
+        if not lo <= len(frame.words) <= hi:
             self._reject("rejected_bad_length")
             return
         missing = self._seq[sid].update(frame.seq)
@@ -330,12 +317,12 @@ class ImuDecoder:
             c["gaps"] += 1                      # missing samples or a counter restart
         t_rx = frame.t_rx_ns if t_rx_ns is None else t_rx_ns
         gap_flag = FLAG_GAP if missing else 0
-        if sid == SENSOR_ACCEL:
-            self._acc(frame, t_rx, gap_flag)
-        elif sid == SENSOR_MAG:
-            self._mag(frame, t_rx, gap_flag)
+        if role == "acc":
+            self._acc(frame, reader, t_rx, gap_flag)
+        elif role == "mag":
+            self._mag(frame, reader, t_rx, gap_flag)
         else:
-            self._gyro(frame, t_rx, gap_flag)
+            self._gyro(frame, reader, axes, t_rx, gap_flag)
 
     def flush(self) -> None:
         """Emit the pending gyro tick (end of a stream or of a replay)."""
@@ -373,48 +360,35 @@ class ImuDecoder:
             del self._alarms[name]
 
     # ---- per device ---------------------------------------------------------------------------
-    def _gyro(self, frame: BridgeFrame, t_rx_ns: int, gap_flag: int) -> None:
-        chip = frame.sensor_id - GYRO_SENSORS[0]
-        if not self._gyro_needed[chip]:
+    def _gyro(self, frame: BridgeFrame, reader, axes: tuple[int, ...], t_rx_ns: int, gap_flag: int) -> None:
+        need = self._gyro_needed
+        if not any(need[a] for a in axes):
             self.counters["ignored"] += 1
             return
         c = self.counters
-        w = frame.words
-        g = w[0]
+        r = reader.read(frame.words)
         flags = gap_flag
-        reasons = ["EA"] if g & adis16255.EA_BIT else []
-        saturated = adis16255.gyro_saturated(g, self._range_dps, self._dps_per_lsb)
-        temp = NAN
-        if len(w) > 1:
-            temp, _, ea_t = adis16255.decode_temp_out(w[1])
-            if ea_t and not reasons:
-                reasons.append("EA")
-        if len(w) > 2:
-            diag = w[2] & adis16255.DIAG_DEFINED_MASK
-            if diag:
-                if diag & _DIAG_OVERRANGE:
-                    saturated = True
-                reasons += adis16255.diag_names(diag)
-        self._set_alarm("gyro_" + "xyz"[chip], reasons)
-        if reasons:
+        self._set_alarm(self._alarm_names[frame.sensor_id], r.alarms)
+        if r.alarms:
             flags |= FLAG_ALARM
-        if saturated:
+        if r.saturated:
             flags |= FLAG_SATURATED
             c["saturations"] += 1
         tick = self._tick
-        if tick is not None and (tick.t_us != frame.t_us or tick.have[chip]):
+        if tick is not None and (tick.t_us != frame.t_us or any(tick.have[a] for a in axes)):
             self._emit_gyro(tick)
             tick = None
         if tick is None:
             tick = self._tick = _GyroTick(frame.t_us, self.clock.update(frame.t_us, t_rx_ns), frame.seq)
-        tick.have[chip] = True
         tick.flags |= flags
-        tick.temp[chip] = temp
-        if g & adis16255.ND_BIT:
-            tick.rate[chip] = adis16255.gyro_counts(g) * self._rps_per_lsb
-        else:
+        temp = NAN if r.temp_c is None else r.temp_c
+        for k, a in enumerate(axes):
+            tick.have[a] = True
+            tick.temp[a] = temp
+            if r.new_data:
+                tick.rate[a] = r.values[k]
+        if not r.new_data:
             c["repeats"] += 1                   # the same register value again: not fed twice
-        need = self._gyro_needed
         if all(tick.have[i] or not need[i] for i in range(3)):
             self._emit_gyro(tick)
             self._tick = None
@@ -432,56 +406,37 @@ class ImuDecoder:
         if self.notify is not None:
             self.notify()                       # the attitude loop is paced by gyro records
 
-    def _acc(self, frame: BridgeFrame, t_rx_ns: int, flags: int) -> None:
+    def _acc(self, frame: BridgeFrame, reader, t_rx_ns: int, flags: int) -> None:
         c = self.counters
-        w = frame.words
-        s = [NAN, NAN, NAN]
-        saturated = False
-        k = self._mps2_per_lsb
-        for i in range(3):
-            v = sca3000.accel_counts(w[i])
-            s[i] = v * k
-            if v in (sca3000.COUNTS_MIN, sca3000.COUNTS_MAX):
-                saturated = True
-        if len(w) > 3:
-            self.acc_temp_c = sca3000.decode_temp(w[3])
-        if saturated:
+        r = reader.read(frame.words)
+        if r.temp_c is not None:
+            self.acc_temp_c = r.temp_c
+        if r.saturated:
             flags |= FLAG_SATURATED
             c["saturations"] += 1
         t_ns = self.clock.update(frame.t_us, t_rx_ns)
         if not any(self._acc_map.needed):
             c["ignored"] += 1
             return
-        body = self._acc_map.apply(s)
+        body = self._acc_map.apply(r.values)
         c["acc_records"] += 1
         if self.acc_ring is not None:
             self.acc_ring.push((t_ns, frame.seq, body, flags))
 
-    def _mag(self, frame: BridgeFrame, t_rx_ns: int, flags: int) -> None:
+    def _mag(self, frame: BridgeFrame, reader, t_rx_ns: int, flags: int) -> None:
         c = self.counters
-        w = frame.words
+        r = reader.read(frame.words)
         t_ns = self.clock.update(frame.t_us, t_rx_ns)
-        if len(w) > 3 and not w[3] & hmc5843.STATUS_RDY:
+        if not r.new_data:
             c["repeats"] += 1                   # no new measurement since the last read
             return
-        s = [NAN, NAN, NAN]
-        k = self._ut_per_count
-        overflow = saturated = False
-        for i in range(3):
-            v = hmc5843.mag_counts(w[i])
-            if hmc5843.VALID_MIN <= v <= hmc5843.VALID_MAX:
-                s[i] = v * k
-                if v in (hmc5843.VALID_MIN, hmc5843.VALID_MAX):
-                    saturated = True
-            else:
-                overflow = True                 # -4096 (or impossible): never a field value
-        if overflow:
+        if r.overflow:
             flags |= FLAG_OVERFLOW
             c["overflows"] += 1
-        if saturated:
+        if r.saturated:
             flags |= FLAG_SATURATED
             c["saturations"] += 1
-        body = self._mag_map.apply(s)
+        body = self._mag_map.apply(r.values)
         c["mag_records"] += 1
         if self.mag_ring is not None:
             self.mag_ring.push((t_ns, frame.seq, body, flags))
@@ -497,22 +452,30 @@ class ImuEncoder:
     """Physical body-frame samples -> bridge frames: the inverse of :class:`ImuDecoder`.
 
     The calibration is inverted (``v_sensor = C^-1 (v_body + c)``), then each sensor axis is
-    quantised by its device encoder (rounding to the nearest LSB, saturating at the register
-    limits; the magnetometer reads -4096 beyond its range, as the device does). Frames are
-    emitted only for the chips the set-up has (``leveled``: gyro chips y, z), each sensor id
-    with its own sequence counter. ``words_*`` choose how many optional words are sent.
-    The simulator models the sensor errors in physical units before calling this.
+    quantised by its chip's encoder (the simulated chip, ``encode`` of its module: rounding to
+    the nearest LSB, saturating at the register limits; the HMC5843 reads -4096 beyond its
+    range, as the device does). Frames are emitted only for the chips the set-up has
+    (``leveled``: the ADIS16255 of axes y, z), each sensor id with its own sequence counter.
+    ``words_*`` choose how many words are sent (default: all the chip has). An accelerometer or magnetometer chip
+    sends all three axes in one frame. The simulator models the sensor errors in physical units
+    before calling this.
     """
 
     def __init__(self, setup: str = "leveled", gyro: GyroSettings = GyroSettings(),
                  acc: AccSettings = AccSettings(), mag: MagSettings = MagSettings(), *,
-                 words_gyro: int = 3, words_acc: int = 4, words_mag: int = 4):
+                 words_gyro: int | None = None, words_acc: int | None = None, words_mag: int | None = None):
         if setup not in SETUPS:
             raise ValueError(f"unknown sensor set-up {setup!r}; expected one of {', '.join(SETUPS)}")
-        for n, (lo, hi), name in ((words_gyro, WORDS_GYRO, "words_gyro"), (words_acc, WORDS_ACC, "words_acc"),
-                                  (words_mag, WORDS_MAG, "words_mag")):
-            if not lo <= n <= hi:
+        self._chips = {role: chip_driver(settings.chip, role)
+                       for role, settings in (("gyro", gyro), ("acc", acc), ("mag", mag))}
+        words = {}
+        for n, role, name in ((words_gyro, "gyro", "words_gyro"), (words_acc, "acc", "words_acc"),
+                              (words_mag, "mag", "words_mag")):
+            lo, hi = self._chips[role].WORDS
+            words[role] = hi if n is None else n            # default: every word the chip has
+            if not lo <= words[role] <= hi:
                 raise ValueError(f"{name} = {n}: expected {lo}..{hi}")
+        words_gyro, words_acc, words_mag = words["gyro"], words["acc"], words["mag"]
         gyro_used, acc_used = SETUPS[setup]
         self.gyro_settings, self.acc_settings, self.mag_settings = gyro, acc, mag
         self.words_gyro, self.words_acc, self.words_mag = words_gyro, words_acc, words_mag
@@ -521,10 +484,13 @@ class ImuEncoder:
                                 ("mag", mag.calibration, 1.0)):
             c_mat, c_off = cal.combined(scale)
             self._inv[key] = (np.linalg.inv(c_mat), c_off)
-        self.gyro_chips = tuple(i for i, need in enumerate(
-            _LinearMap(*gyro.calibration.combined(DEG), gyro_used).needed) if need)
+        needed = _LinearMap(*gyro.calibration.combined(DEG), gyro_used).needed
+        self._gyro_frames = tuple((sid, axes) for sid, axes in self._chips["gyro"].SENSOR_IDS.items()
+                                  if any(needed[a] for a in axes))
+        (self._acc_sid, _), = self._chips["acc"].SENSOR_IDS.items()
+        (self._mag_sid, _), = self._chips["mag"].SENSOR_IDS.items()
         self.has_acc = any(acc_used)
-        self._seq = {sid: 0 for sid in (*GYRO_SENSORS, SENSOR_ACCEL, SENSOR_MAG)}
+        self._seq = {sid: 0 for chip in self._chips.values() for sid in chip.SENSOR_IDS}
 
     def _sensor(self, key: str, body) -> np.ndarray:
         inv, off = self._inv[key]
@@ -536,41 +502,36 @@ class ImuEncoder:
         return s
 
     def gyro_frames(self, t_us: int, rate_body_rps, temp_c=25.0, *, new_data=True,
-                    alarm=False, diag=0) -> list[BridgeFrame]:
-        """One frame per chip of the set-up. ``temp_c``, ``new_data``, ``alarm`` and ``diag``
-        (DIAG_STAT bits) are one value for all chips or one per chip x, y, z."""
-        s_dps = self._sensor("gyro", rate_body_rps) / DEG
-        temps, nds, eas, diags = (_per_chip(v) for v in (temp_c, new_data, alarm, diag))
+                    alarm=False, diag=0, saturated=False) -> list[BridgeFrame]:
+        """One frame per gyro chip of the set-up. ``temp_c``, ``new_data``, ``alarm``, ``diag``
+        (ADIS16255 DIAG_STAT bits) and ``saturated`` (reported the chip's way) are one value
+        for all chips or one per sensor axis x, y, z."""
+        s = self._sensor("gyro", rate_body_rps)
+        temps, nds, eas, diags, sats = (_per_chip(v) for v in (temp_c, new_data, alarm, diag, saturated))
+        encode, options = self._chips["gyro"].encode, self.gyro_settings.options
         out = []
-        sc = self.gyro_settings.dps_per_lsb
-        for i in self.gyro_chips:
-            words = [adis16255.encode_gyro_out(float(s_dps[i]), bool(nds[i]), bool(eas[i]), sc)]
-            if self.words_gyro > 1:
-                words.append(adis16255.encode_temp_out(float(temps[i]), True, bool(eas[i])))
-            if self.words_gyro > 2:
-                words.append(adis16255.encode_diag_stat(diags[i]))
-            sid = GYRO_SENSORS[i]
-            out.append(BridgeFrame(sid, self._next_seq(sid), t_us & 0xFFFFFFFF, tuple(words)))
+        for sid, axes in self._gyro_frames:
+            a = axes[0]
+            words = encode(tuple(float(s[k]) for k in axes), options, self.words_gyro, temp_c=float(temps[a]),
+                           new_data=bool(nds[a]), alarm=bool(eas[a]), diag=diags[a], saturated=bool(sats[a]))
+            out.append(BridgeFrame(sid, self._next_seq(sid), t_us & 0xFFFFFFFF, words))
         return out
 
     def acc_frame(self, t_us: int, accel_body_mps2, temp_c: float = 25.0) -> BridgeFrame | None:
-        """The SCA3000 frame, or None in a set-up without accelerometers."""
+        """The accelerometer chip's frame, or None in a set-up without accelerometers."""
         if not self.has_acc:
             return None
         s = self._sensor("acc", accel_body_mps2)
-        k = self.acc_settings.mg_per_lsb
-        words = [sca3000.encode_accel(float(v), k) for v in s]
-        if self.words_acc > 3:
-            words.append(sca3000.encode_temp(temp_c))
-        return BridgeFrame(SENSOR_ACCEL, self._next_seq(SENSOR_ACCEL), t_us & 0xFFFFFFFF, tuple(words))
+        words = self._chips["acc"].encode(s, self.acc_settings.options, self.words_acc, temp_c=temp_c)
+        sid = self._acc_sid
+        return BridgeFrame(sid, self._next_seq(sid), t_us & 0xFFFFFFFF, words)
 
     def mag_frame(self, t_us: int, field_body_ut, ready: bool = True) -> BridgeFrame:
+        """The magnetometer chip's frame; ``ready`` False: it says it has no new measurement."""
         s = self._sensor("mag", field_body_ut)
-        g = self.mag_settings.gain_counts_per_gauss
-        words = [hmc5843.encode_field(float(v), g) for v in s]
-        if self.words_mag > 3:
-            words.append(hmc5843.STATUS_RDY if ready else 0)
-        return BridgeFrame(SENSOR_MAG, self._next_seq(SENSOR_MAG), t_us & 0xFFFFFFFF, tuple(words))
+        words = self._chips["mag"].encode(s, self.mag_settings.options, self.words_mag, new_data=ready)
+        sid = self._mag_sid
+        return BridgeFrame(sid, self._next_seq(sid), t_us & 0xFFFFFFFF, words)
 
 
 def to_bridge_bytes(frames: Iterable[BridgeFrame]) -> bytes:

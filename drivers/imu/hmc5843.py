@@ -12,11 +12,18 @@ Facts: ../shared/reference/device-formats.md section 5 (Linux hmc5843 driver, da
   UNVERIFIED and not used here.
 * Data rate (configuration register A, bits 4..2): :data:`RATES_HZ`, default 10 Hz.
 * STATUS (0x09): bit 0 RDY (new data in all six data registers), bit 1 LOCK.
+
+The chip in the IMU table (``drivers.imu.CHIPS``, role ``mag``; ``drivers.imu.chip`` lists
+what a chip module provides): bridge sensor id 0x30, words X, Y, Z [, STATUS].
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+
+from core.params import check
+from drivers.imu.chip import Reading
 
 GAINS_COUNTS_PER_GAUSS = (1620, 1300, 970, 780, 530, 460, 390, 280)
 GAIN_DEFAULT_COUNTS_PER_GAUSS = 1300
@@ -92,3 +99,68 @@ def decode_config_a(value: int) -> tuple[float, int]:
 def decode_config_b(value: int) -> int:
     """Configuration register B -> gain in counts/gauss."""
     return GAINS_COUNTS_PER_GAUSS[(value >> 5) & 0x7]
+
+
+# ---- the chip in the IMU table ---------------------------------------------------------------
+
+SENSOR_MAG = 0x30
+SENSOR_IDS = {SENSOR_MAG: (0, 1, 2)}
+WORDS = (3, 4)                                  # X, Y, Z [, STATUS]
+# CAN bridge: X, Y, Z as 13-bit two's complement (-4096..4095), STATUS bits 1..0
+CAN_FIELDS = ("signed13",) * 3 + (((0, 2),),)
+
+
+@dataclass(frozen=True)
+class Options:
+    """The HMC5843 keys of ``[imu.mag]``: gain and data rate (set on the chip by the bridge)."""
+
+    gain_counts_per_gauss: int = GAIN_DEFAULT_COUNTS_PER_GAUSS
+    rate_hz: float = RATE_DEFAULT_HZ
+
+    def __post_init__(self):
+        check(self.gain_counts_per_gauss in GAINS_COUNTS_PER_GAUSS, "gain_counts_per_gauss",
+              "one of " + ", ".join(map(str, GAINS_COUNTS_PER_GAUSS)))
+        check(self.rate_hz in RATES_HZ, "rate_hz",
+              "an HMC5843 data rate: " + ", ".join(f"{r:g}" for r in RATES_HZ[:-1]) + f" or {RATES_HZ[-1]:g} Hz")
+
+    @property
+    def full_scale(self) -> float:
+        """Unbounded: beyond its range the chip reads the overflow code instead (:func:`encode_field`)."""
+        return math.inf
+
+
+class Reader:
+    """The words of one HMC5843 frame -> :class:`drivers.imu.chip.Reading` (microtesla).
+
+    STATUS with RDY = 0 is a repeated reading; -4096 (or any code outside the valid range) is
+    an overflow: NaN, never a field value; a value at the valid limits is saturated.
+    """
+
+    def __init__(self, options: Options):
+        self._ut_per_count = UT_PER_GAUSS / options.gain_counts_per_gauss
+
+    def read(self, words) -> Reading:
+        if len(words) > 3 and not words[3] & STATUS_RDY:
+            return Reading((math.nan,) * 3, False, False, False, None, ())
+        k = self._ut_per_count
+        values = [math.nan] * 3
+        overflow = saturated = False
+        for i in range(3):
+            v = mag_counts(words[i])
+            if VALID_MIN <= v <= VALID_MAX:
+                values[i] = v * k
+                if v in (VALID_MIN, VALID_MAX):
+                    saturated = True
+            else:
+                overflow = True
+        return Reading(tuple(values), True, saturated, overflow, None, ())
+
+
+def encode(values, options: Options, n_words: int, *, temp_c: float = 25.0, new_data: bool = True,
+           alarm: bool = False, diag: int = 0, saturated: bool = False) -> tuple[int, ...]:
+    """The simulated chip: X, Y, Z [, STATUS] of a field in microtesla (overflow code beyond
+    the range); STATUS has RDY set when ``new_data``."""
+    words = [encode_field(float(v), options.gain_counts_per_gauss) for v in values]
+    if n_words > 3:
+        words.append(STATUS_RDY if new_data else 0)
+    return tuple(words)

@@ -6,15 +6,22 @@ Facts: ../shared/reference/device-formats.md section 4 (Linux drivers/iio/accel/
   13-bit two's complement value left-justified: ``counts = int16(word) >> 3`` (arithmetic).
   The 3 low bits carry no data and are ignored. 0.75 mg per LSB (the Linux scale
   7357 um/s^2 per LSB, about 1333 counts per g); the scale is a configuration value
-  (``drivers.imu.AccSettings.mg_per_lsb``). 13 bits at 0.75 mg span about +-3.07 g.
+  (:class:`Options`, ``[imu.acc] mg_per_lsb``). 13 bits at 0.75 mg span about +-3.07 g.
 * TEMP (0x13 MSB): 9 bits unsigned in bits 13..5 of the big-endian word;
   ``T = (raw - 214.6) * 0.555556 degC`` (the Linux driver marks this "untested").
 * A reading at either 13-bit limit is flagged saturated: the true value may be larger.
+
+The chip in the IMU table (``drivers.imu.CHIPS``, role ``acc``; ``drivers.imu.chip`` lists
+what a chip module provides): bridge sensor id 0x20, words X, Y, Z [, TEMP].
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from core.constants import G0_MPS2
+from core.params import check
+from drivers.imu.chip import Reading
 
 MG_PER_LSB_DEFAULT = 0.75
 COUNTS_MIN = -0x1000               # 13-bit two's complement limits
@@ -64,3 +71,56 @@ def encode_temp(temp_c: float) -> int:
     v = int(round(temp_c / TEMP_C_PER_LSB + TEMP_OFFSET_COUNTS))
     v = max(0, min(TEMP_COUNTS_MAX, v))
     return v << 5
+
+
+# ---- the chip in the IMU table ---------------------------------------------------------------
+
+SENSOR_ACCEL = 0x20
+SENSOR_IDS = {SENSOR_ACCEL: (0, 1, 2)}
+WORDS = (3, 4)                                  # X, Y, Z [, TEMP]
+# CAN bridge: X, Y, Z bits 15..3, TEMP bits 13..5 (drivers.imu.can_bridge)
+CAN_FIELDS = (((3, 13),),) * 3 + (((5, 9),),)
+RANGE_G = 3.0                                   # SCA3000-D01: +-3 g
+
+
+@dataclass(frozen=True)
+class Options:
+    """The SCA3000 keys of ``[imu.acc]``: the scale."""
+
+    mg_per_lsb: float = MG_PER_LSB_DEFAULT
+
+    def __post_init__(self):
+        check(0.01 <= self.mg_per_lsb <= 100.0, "mg_per_lsb", "0.01..100 mg per LSB")
+
+    @property
+    def full_scale(self) -> float:
+        """The range in m/s^2."""
+        return RANGE_G * G0_MPS2
+
+
+class Reader:
+    """The words of one SCA3000 frame -> :class:`drivers.imu.chip.Reading` (m/s^2)."""
+
+    def __init__(self, options: Options):
+        self._mps2_per_lsb = mps2_per_lsb(options.mg_per_lsb)
+
+    def read(self, words) -> Reading:
+        k = self._mps2_per_lsb
+        values = []
+        saturated = False
+        for i in range(3):
+            v = accel_counts(words[i])
+            values.append(v * k)
+            if v in (COUNTS_MIN, COUNTS_MAX):
+                saturated = True
+        temp = decode_temp(words[3]) if len(words) > 3 else None
+        return Reading(tuple(values), True, saturated, False, temp, ())
+
+
+def encode(values, options: Options, n_words: int, *, temp_c: float = 25.0, new_data: bool = True,
+           alarm: bool = False, diag: int = 0, saturated: bool = False) -> tuple[int, ...]:
+    """The simulated chip: X, Y, Z [, TEMP] of a specific force in m/s^2 (saturating at 13 bits)."""
+    words = [encode_accel(float(v), options.mg_per_lsb) for v in values]
+    if n_words > 3:
+        words.append(encode_temp(temp_c))
+    return tuple(words)
