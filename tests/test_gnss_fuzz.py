@@ -1,21 +1,36 @@
-"""Fuzzing the GNSS parsers with interleaved UBX / Ashtech / NMEA / garbage streams.
+"""Fuzzing the GNSS parsers with interleaved UBX / Ashtech / NMEA / garbage streams, judged
+against the ground truth the generator keeps.
 
 Each example is a random sequence of good frames of both protocols, valid NMEA sentences,
-random garbage, truncated frames and frames with one byte changed, cut into random reads.
-Both parsers read the same stream. Properties:
+random garbage, truncated frames and frames or sentences with one byte changed, cut into random
+reads. Both parsers read the same stream. The generator records where every frame and sentence
+it wrote whole lies in the stream (a damaged piece keeps the frames of it that are still whole:
+the first subframes of a truncated SFRBX set), and what each good message must decode to.
 
-* no exception, every byte counted;
+Chance frames: a damaged frame completed by the bytes that follow it can pass its checksum by
+chance (a 16-bit UBX or Ashtech sum: about once in 65536). An independent check in this file
+(its own Fletcher, XOR and word sums, its own sentence rule) finds every place in the stream
+where a frame or sentence that the generator did not write would pass; only the written frames
+overlapping such a place may then be lost, and only such a place may add a frame. In every other
+stream (all but a few in a thousand) the properties are exact:
+
+* no exception, every byte counted: bytes = written frame bytes + sentence bytes + skipped bytes;
 * the result does not depend on how the stream is cut into reads;
-* every good frame of the parser's protocol passes its checks and its typed frame comes out,
-  in order, and nothing else passes -- unless a false frame passed every check (a truncated
-  frame whose 16-bit checksum matches by chance, about once in 65536); that can swallow the
-  frames it covers, so such examples only keep the first two properties.
+* the parser accepts exactly the written frames of its protocol (``frames``), counts exactly
+  the written sentences (``nmea``), and emits exactly the typed frames of the good messages, in
+  order (each with its decoded content: epoch time and satellites, position, ephemeris id, ACK).
+
+A parser whose checksum check is disabled accepts the damaged frames and fails the last property;
+``analysis/mutation_probe.py`` shows it per checksum line (marked ``# checksum-check``).
 """
 
 from __future__ import annotations
 
+import re
+from dataclasses import dataclass, field
+
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, event, example, given, settings, strategies as st
 
 from core.frames import GnssEpoch, KeplerEphemeris, ReceiverPosition, SatObservation
 from drivers.gnss import ashtech as A
@@ -23,11 +38,12 @@ from drivers.gnss import lnav, ubx
 
 WEEK = 2381
 T0 = 408600.0
-ANCHOR = A.encode_pbn(A.pbn_from_position(ReceiverPosition("a", T0, (1.2e6, -4.7e6, 4.1e6))))
+ANCHOR_POS = (1.2e6, -4.7e6, 4.1e6)
+ANCHOR = A.encode_pbn(A.pbn_from_position(ReceiverPosition("a", T0, ANCHOR_POS)))
 # Filler at the end: whatever a false header still waits for has then arrived (a live stream
 # never ends; the parsers hold back at most MAX_PAYLOAD bytes behind a false UBX header).
 TAIL = b"\x00" * (ubx.MAX_PAYLOAD + 16)
-NMEA = [b"$GNGGA,173021.75,4005.80,N,10508.82,W,4,12,0.6,1601.4,M,-21.4,M,1.0,0000*5A\r\n",
+NMEA = [b"$GNGGA,173021.75,4005.80,N,10508.82,W,4,12,0.6,1601.4,M,-21.4,M,1.0,0000*5C\r\n",
         b"$GNTXT,01,01,02,u-blox AG - www.u-blox.com*4E\r\n", b"$PASHR,ACK*3D\r\n"]
 EPH = lnav.ephemeris_from_subframes(
     lnav.Subframe1(wn=WEEK % 1024, l2_code=1, ura=0, health=0, iodc=0, l2p=0, tgd=3, toc=25650,
@@ -37,45 +53,120 @@ EPH = lnav.ephemeris_from_subframes(
     lnav.Subframe3(cic=50, omega0=-800_000_000, cis=-30, i0=660_000_000, crc=8000, omega=100_000_000,
                    omega_dot=-22000, iode=0, idot=-10),
     prn=1, tow_tx_s=T0, ref_week=WEEK)
+UBX_PRNS = (2, 9, 30)
 
+
+# ---- an independent statement of what passes each protocol's checks -------------------------
+
+def fletcher8(body: bytes) -> bytes:
+    """UBX checksum (u-blox interface description, "UBX Checksum"): the 8-bit Fletcher sums."""
+    a = b = 0
+    for x in body:
+        a = (a + x) & 0xFF
+        b = (b + a) & 0xFF
+    return bytes((a, b))
+
+
+ASHTECH_LENGTHS = {b"MCA": 50, b"PBN": 69, b"SNV": 145}      # G12/DG14 layouts on the wire
+SENTENCE = re.compile(rb"\$([\x20-\x23\x25-\x29\x2b-\x7e]*)\*([0-9A-Fa-f]{2})\r?\n")
+
+
+def ashtech_passes(frame: bytes) -> bool:
+    """A whole $PASHR,MCA/PBN/SNV frame of the layout length: CR LF and checksum."""
+    body = frame[11:-2]
+    if frame[-2:] != b"\r\n":
+        return False
+    if frame[7:10] == b"MCA":                              # 1-byte XOR of the 36-byte body
+        x = 0
+        for v in body[:-1]:
+            x ^= v
+        return x == body[-1]
+    words = [body[i] << 8 | body[i + 1] for i in range(0, len(body) - 2, 2)]
+    return sum(words) & 0xFFFF == body[-2] << 8 | body[-1]   # low 16 bits of the BE short sum
+
+
+def sentence_at(data: bytes, p: int) -> int | None:
+    """End of the valid text sentence starting at ``data[p] == "$"`` (XOR of the bytes between
+    ``$`` and ``*``), or None."""
+    nl = data.find(b"\n", p, p + 256)
+    m = SENTENCE.fullmatch(data, p, nl + 1) if nl >= 0 else None
+    if m is None:
+        return None
+    x = 0
+    for v in m.group(1):
+        x ^= v
+    return nl + 1 if x == int(m.group(2), 16) else None
+
+
+def chance_frames(data: bytes, truth_starts: set[int]) -> dict[str, list[tuple[int, int]]]:
+    """Spans of every frame or sentence that would pass its checks but was not written."""
+    out: dict[str, list[tuple[int, int]]] = {"ubx": [], "ashtech": [], "text": []}
+    p = data.find(ubx.SYNC)
+    while p >= 0:
+        if p not in truth_starts and p + 6 <= len(data):
+            end = p + 8 + (data[p + 4] | data[p + 5] << 8)
+            if end <= len(data) and fletcher8(data[p + 2:end - 2]) == data[end - 2:end]:
+                out["ubx"].append((p, end))
+        p = data.find(ubx.SYNC, p + 1)
+    p = data.find(b"$")
+    while p >= 0:
+        if p not in truth_starts:
+            n = ASHTECH_LENGTHS.get(data[p + 7:p + 10])
+            if (data.startswith(b"$PASHR,", p) and n and data[p + 10:p + 11] == b","
+                    and p + n <= len(data) and ashtech_passes(data[p:p + n])):
+                out["ashtech"].append((p, p + n))
+            end = sentence_at(data, p)
+            if end is not None:
+                out["text"].append((p, end))
+        p = data.find(b"$", p + 1)
+    return out
+
+
+# ---- the generator ---------------------------------------------------------------------------
 
 def _sats(k: int) -> tuple[SatObservation, ...]:
     return tuple(SatObservation(prn=p, pseudorange_m=2.0e7 + 17.0 * k + p, carrier_phase_cyc=1.05e8 + k,
                                 doppler_hz=-1000.0 + p, cn0_dbhz=40.0, lock_time_s=float(k))
-                 for p in (2, 9, 30)[: 1 + k % 3])
+                 for p in UBX_PRNS[: 1 + k % 3])
+
+
+def _eph(prn: int, iode: int) -> KeplerEphemeris:
+    return KeplerEphemeris(**{**{f: getattr(EPH, f) for f in EPH.__slots__}, "prn": prn, "iode": iode,
+                           "iodc": iode})
 
 
 def good_frame(kind: str, k: int) -> tuple[bytes, str, tuple]:
-    """(bytes, protocol, key of the frame the parser must return); ``k`` makes it unique."""
+    """(bytes, protocol, key of the typed frame the parser must return); ``k`` makes it unique."""
     tow = T0 + 1.0 + k
     if kind == "ack":
         return ubx.encode_ack(0x06, k % 256, k % 3 != 0), "ubx", ("ack", 0x06, k % 256, k % 3 != 0)
     if kind == "rawx":
         raw = ubx.rawx_from_epoch(GnssEpoch("a", WEEK, tow, 0, _sats(k)))
-        meas = raw.meas + (ubx.RawxMeas(2.1e7, 1.1e8, 5.0, 2, 11, 0, 0, 100, 40, 3, 2, 3, 7),)
-        return ubx.encode_rawx(ubx.RawxRaw(tow, WEEK, 18, 1, 1, meas)), "ubx", ("epoch", tow)
+        meas = raw.meas + (ubx.RawxMeas(2.1e7, 1.1e8, 5.0, 2, 11, 0, 0, 100, 40, 3, 2, 3, 7),)  # Galileo: dropped
+        prs = tuple((s.sv, s.pseudorange_m) for s in _sats(k))
+        return ubx.encode_rawx(ubx.RawxRaw(tow, WEEK, 18, 1, 1, meas)), "ubx", ("epoch", tow, prs)
     if kind == "pvt":
-        pos = ReceiverPosition("a", tow, (-1.288e6, -4.72e6, 4.08e6))
-        return ubx.encode_nav_pvt(ubx.nav_pvt_from_position(pos, WEEK)), "ubx", ("pos", tow)
+        xyz = (-1.288e6, -4.72e6, 4.08e6)
+        pos = ReceiverPosition("a", tow, xyz)
+        return ubx.encode_nav_pvt(ubx.nav_pvt_from_position(pos, WEEK)), "ubx", ("pos", tow, xyz)
     if kind == "subframes":                     # a complete, new set: one ephemeris
         prn, iode = 1 + k % 32, k % 256
-        eph = KeplerEphemeris(**{**{f: getattr(EPH, f) for f in EPH.__slots__}, "prn": prn,
-                              "iode": iode, "iodc": iode})
-        words = lnav.encode_subframes(eph, T0 - T0 % 30)
+        words = lnav.encode_subframes(_eph(prn, iode), T0 - T0 % 30)
         return b"".join(ubx.encode_sfrbx(ubx.SfrbxRaw(0, prn, 0, 0, 3, 2, tuple(w))) for w in words), \
             "ubx", ("eph", prn, iode)
     if kind == "mca":
         ep = GnssEpoch("a", WEEK, tow, 0, _sats(k)[:1])
-        return A.encode_mca(A.mca_records_from_epoch(ep)[0]), "ashtech", ("epoch", tow)
+        s = ep.sats[0]
+        return A.encode_mca(A.mca_records_from_epoch(ep)[0]), "ashtech", ("epoch", tow, ((s.sv, s.pseudorange_m),))
     if kind == "pbn":
-        pos = ReceiverPosition("a", tow, (1.2e6, -4.7e6, 4.1e6), 3.0)
-        return A.encode_pbn(A.pbn_from_position(pos)), "ashtech", ("pos", tow)
+        xyz = (1.2e6, -4.7e6 - k, 4.1e6)
+        pos = ReceiverPosition("a", tow, xyz, 3.0)
+        return A.encode_pbn(A.pbn_from_position(pos)), "ashtech", ("pos", tow, xyz)
     if kind == "snv":
-        eph = KeplerEphemeris(**{**{f: getattr(EPH, f) for f in EPH.__slots__}, "prn": 1 + k % 32,
-                              "iode": k % 256, "iodc": k % 256})
+        eph = _eph(1 + k % 32, k % 256)
         return A.encode_snv(A.snv_from_ephemeris(eph, T0)), "ashtech", ("eph", eph.prn, eph.iode)
     assert kind == "reply"
-    return A.reply_bytes(k % 2 == 0), "ashtech", ("reply", k % 2 == 0)
+    return A.reply_bytes(k % 2 == 0), "text", ("reply", k % 2 == 0)
 
 
 GOOD = ("ack", "rawx", "pvt", "subframes", "mca", "pbn", "snv", "reply")
@@ -86,86 +177,97 @@ element = st.one_of(
     st.tuples(st.just("garbage"), st.binary(min_size=1, max_size=80)),
     st.tuples(st.just("truncated"), st.sampled_from(GOOD), st.floats(0.0, 0.999)),
     st.tuples(st.just("corrupted"), st.sampled_from(GOOD), st.floats(0.0, 0.999), st.integers(1, 255)),
+    st.tuples(st.just("corrupted_nmea"), st.sampled_from(range(len(NMEA))), st.floats(0.0, 0.999),
+              st.integers(1, 255)),
 )
 
 
-def build(elements) -> tuple[bytes, dict[str, list], dict[str, list]]:
-    out, expected = [ANCHOR], {"ubx": [], "ashtech": [("pos", T0)]}
-    units = {"ubx": [], "ashtech": wire_units(ANCHOR, "ashtech")}
+def units(data: bytes, proto: str) -> list[tuple[int, int]]:
+    """Spans of the frames in one good piece (several for a subframe set; a sentence is one)."""
+    if proto != "ubx":
+        return [(0, len(data))]
+    out, pos = [], 0
+    while pos < len(data):
+        n = 8 + (data[pos + 4] | data[pos + 5] << 8)
+        out.append((pos, pos + n))
+        pos += n
+    return out
+
+
+@dataclass
+class Stream:
+    data: bytes = b""
+    frames: dict[str, list[tuple[int, int]]] = field(default_factory=lambda: {"ubx": [], "ashtech": [], "text": []})
+    # per parser: (typed-frame key, span of the bytes it comes from) of every good message
+    expected: dict[str, list[tuple[tuple, tuple[int, int]]]] = field(
+        default_factory=lambda: {"ubx": [], "ashtech": []})
+    replies: int = 0                            # whole $PASHR,ACK/NAK sentences among the text
+
+    def add(self, data: bytes, proto: str, intact=lambda start, end: True, cut: int | None = None,
+            written: bytes | None = None) -> None:
+        """Append the good piece ``data`` (its first ``cut`` bytes, or the damaged copy
+        ``written``); its frames for which ``intact(start, end)`` holds are written whole."""
+        base = len(self.data)
+        for s, e in units(data, proto):
+            if intact(s, e) and (cut is None or e <= cut):
+                self.frames[proto].append((base + s, base + e))
+                if data[s:e].startswith((b"$PASHR,ACK*", b"$PASHR,NAK*")):
+                    self.replies += 1
+        self.data += (data if written is None else written)[:cut]
+
+
+def build(elements) -> Stream:
+    out = Stream()
+    out.expected["ashtech"].append((("pos", T0, ANCHOR_POS), (0, len(ANCHOR))))
+    out.add(ANCHOR, "ashtech")
     for k, e in enumerate(elements):
         if e[0] == "good":
             data, proto, key = good_frame(e[1], k)
-            out.append(data)
-            expected[proto].append(key)
-            units[proto] += wire_units(data, proto)
+            span = (len(out.data), len(out.data) + len(data))
+            out.expected["ashtech" if proto == "text" else proto].append((key, span))
+            out.add(data, proto)
         elif e[0] == "nmea":
-            out.append(NMEA[e[1]])
             if NMEA[e[1]].startswith(b"$PASHR,ACK"):
-                expected["ashtech"].append(("reply", True))
+                out.expected["ashtech"].append((("reply", True), (len(out.data), len(out.data) + len(NMEA[e[1]]))))
+            out.add(NMEA[e[1]], "text")
         elif e[0] == "garbage":
-            out.append(e[1])
+            out.data += e[1]
         elif e[0] == "truncated":
-            data = good_frame(e[1], k)[0]
-            out.append(data[:int(e[2] * len(data))])
+            data, proto, _ = good_frame(e[1], k)
+            out.add(data, proto, cut=int(e[2] * len(data)))     # the frames before the cut stay whole
         else:
-            data = bytearray(good_frame(e[1], k)[0])
+            data, proto = (good_frame(e[1], k)[:2] if e[0] == "corrupted" else (NMEA[e[1]], "text"))
+            bad = bytearray(data)
             i = int(e[2] * len(data))
-            data[i] ^= e[3]
-            out.append(bytes(data))
-    out.append(TAIL)
-    return b"".join(out), expected, units
+            bad[i] ^= e[3]
+            out.add(data, proto, lambda start, end: not start <= i < end, written=bytes(bad))
+    out.data += TAIL
+    return out
 
 
 def key(frame) -> tuple:
+    """What a typed frame must match in the generator's expectation."""
     if isinstance(frame, ubx.UbxAck):
         return ("ack", frame.cls, frame.msg_id, frame.ack)
     if isinstance(frame, A.AshtechReply):
         return ("reply", frame.ok)
     if isinstance(frame, GnssEpoch):
-        return ("epoch", frame.tow_s)
+        return ("epoch", frame.tow_s, tuple((s.sv, round(s.pseudorange_m, 3)) for s in frame.sats))
     if isinstance(frame, ReceiverPosition):
-        return ("pos", frame.tow_s)
+        return ("pos", frame.tow_s, tuple(round(x) for x in frame.ecef_m))
     if isinstance(frame, KeplerEphemeris):
         return ("eph", frame.prn, frame.iode)
     return ("?", type(frame).__name__)
 
 
-class SpyUbx(ubx.UbxParser):
-    """Records every frame that passed all checks (to tell a lost frame's cause)."""
-
-    def __init__(self):
-        super().__init__("a")
-        self.accepted: list[bytes] = []
-
-    def _dispatch(self, cls, mid, payload, t_rx_ns, out):
-        ok = super()._dispatch(cls, mid, payload, t_rx_ns, out)
-        if ok:
-            self.accepted.append(bytes((cls, mid)) + payload)
-        return ok
-
-
-class SpyAshtech(A.AshtechParser):
-    def __init__(self):
-        super().__init__("a", week_hint=WEEK)
-        self.accepted: list[bytes] = []
-
-    def _binary(self, mid, body, t_rx_ns, out):
-        ok = super()._binary(mid, body, t_rx_ns, out)
-        if ok:
-            self.accepted.append(mid + body)
-        return ok
-
-
-def wire_units(data: bytes, proto: str) -> list[bytes]:
-    """What the spy records for a good frame's bytes (several for a subframe set)."""
-    if proto == "ashtech":
-        return [data[7:10] + data[11:-2]] if data[7:10] in A.LENGTHS else []
-    units, pos = [], 0
-    while pos < len(data):
-        n = 8 + (data[pos + 4] | data[pos + 5] << 8)
-        units.append(data[pos + 2:pos + 4] + data[pos + 6:pos + n - 2])
-        pos += n
-    return units
+def _normal(k: tuple) -> tuple:
+    """An expected key with the quantisation of the wire: pseudoranges to the millimetre (MCA
+    carries them as float64 seconds), positions to the metre (NAV-PVT: 1e-7 deg, 1 mm)."""
+    if k[0] == "epoch":
+        return ("epoch", k[1], tuple((p, round(pr, 3)) for p, pr in k[2]))
+    if k[0] == "pos":
+        return ("pos", k[1], tuple(round(x) for x in k[2]))
+    return k
 
 
 def run_parser(make, data: bytes, cuts: list[int]):
@@ -179,28 +281,63 @@ def run_parser(make, data: bytes, cuts: list[int]):
     return frames, p
 
 
-def check(elements, cuts_frac):
-    data, expected, good_units = build(elements)
+PARSERS = {"ubx": lambda: ubx.UbxParser("a"), "ashtech": lambda: A.AshtechParser("a", week_hint=WEEK)}
+
+
+def _overlaps(span, spans) -> bool:
+    return any(span[0] < e and s < span[1] for s, e in spans)
+
+
+def _subsequence(want: list, got: list) -> bool:
+    it = iter(got)
+    return all(any(w == g for g in it) for w in want)
+
+
+def check(elements, cuts_frac) -> None:
+    s = build(elements)
+    data = s.data
     cuts = [int(f * len(data)) for f in cuts_frac]
-    for proto, make in (("ubx", SpyUbx), ("ashtech", SpyAshtech)):
-        frames, p = run_parser(make, data, cuts)
-        whole, _ = run_parser(make, data, [])
+    starts = {a for spans in s.frames.values() for a, _ in spans}
+    chance = chance_frames(data, starts)
+    n_text = len(s.frames["text"])
+    text_bytes = sum(e - a for a, e in s.frames["text"])
+    for proto in ("ubx", "ashtech"):
+        frames, p = run_parser(PARSERS[proto], data, cuts)
+        whole, _ = run_parser(PARSERS[proto], data, [])
         assert frames == whole                       # independent of how reads cut the stream
-        false = [a for a in p.accepted if a not in good_units[proto]]
-        if false:                                    # a checksum matched by chance: may swallow
-            continue
-        assert p.accepted == good_units[proto]
         got = [key(f) for f in frames]
-        i = 0
-        for g in got:                                # every expected frame, in order
-            if i < len(expected[proto]) and g == expected[proto][i]:
-                i += 1
-        assert i == len(expected[proto]), (got, expected[proto])
+        want = [_normal(k) for k, _ in s.expected[proto]]
+        own = s.frames[proto]
+        c = p.counters
+        risky = chance[proto] + chance["text"]
+        if risky:                                    # a frame passed its checks by chance
+            event(f"{proto}: chance frame in the stream")
+            # only what overlaps a chance frame may be lost
+            assert c["frames"] >= len([f for f in own if not _overlaps(f, risky)])
+            assert _subsequence([_normal(k) for k, span in s.expected[proto] if not _overlaps(span, risky)], got)
+            continue
+        event(f"{proto}: exact")
+        framed = sum(e - a for a, e in own)
+        if proto == "ubx":
+            assert c["frames"] == len(own)
+            assert c["nmea"] == n_text
+        else:
+            assert c["frames"] == len(own) + n_text  # binary frames and text sentences
+            assert c["nmea"] == n_text - s.replies
+        assert c["bytes"] == framed + text_bytes + c["skipped_bytes"]
+        assert got == want, (got, want)
 
 
 FUZZ = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
+# one explicit example per checksum: a frame with one payload byte changed, between good ones
+@example([("corrupted", "ack", 0.4375, 2)], [])      # the length field changed
+@example([("good", "pbn"), ("corrupted", "rawx", 0.5, 0x40), ("good", "rawx")], [])
+@example([("corrupted", "subframes", 0.2, 1), ("corrupted", "ack", 0.7, 3), ("good", "ack")], [])
+@example([("corrupted", "mca", 0.5, 0x11), ("good", "mca"), ("corrupted", "pbn", 0.5, 2)], [])
+@example([("corrupted", "snv", 0.4, 0x80), ("good", "snv")], [0.3])
+@example([("corrupted_nmea", 1, 0.5, 1), ("corrupted", "reply", 0.75, 1), ("good", "reply")], [])
 @given(st.lists(element, max_size=14), st.lists(st.floats(0.0, 1.0), max_size=6))
 @settings(max_examples=200, **FUZZ)
 def test_interleaved_streams(elements, cuts):
@@ -217,16 +354,29 @@ def test_interleaved_streams_long(elements, cuts):
 @given(st.binary(max_size=2000), st.lists(st.integers(0, 2000), max_size=8))
 @settings(max_examples=200, deadline=None)
 def test_pure_garbage_never_raises(data, cuts):
-    for make in (ubx.UbxParser, A.AshtechParser):
+    for make in PARSERS.values():
         run_parser(make, data, cuts)
     words = [int.from_bytes(data[k:k + 4].ljust(4, b"\0"), "little") for k in range(0, 40, 4)]
     lnav.LnavAssembler().push(5, words, WEEK)
 
 
 def test_every_good_kind_round_trips_alone():
-    """The fuzz generator itself: each good frame alone yields exactly its key."""
+    """The generator itself: each good frame alone yields exactly its key."""
     for k, kind in enumerate(GOOD):
         data, proto, want = good_frame(kind, k)
-        frames, _ = run_parser(SpyUbx if proto == "ubx" else SpyAshtech, ANCHOR + data, [])
+        frames, _ = run_parser(PARSERS["ubx" if proto == "ubx" else "ashtech"], ANCHOR + data, [])
         got = [key(f) for f in frames]
-        assert got[-1] == want, kind
+        assert got[-1] == _normal(want), kind
+
+
+def test_independent_checks_agree_with_the_encoders():
+    """The checks of this file pass every encoded frame and fail one with a changed byte."""
+    for k, kind in enumerate(GOOD):
+        data, proto, _ = good_frame(kind, k)
+        for a, e in units(data, proto):
+            frame = data[a:e]
+            assert chance_frames(frame, set())[proto] == [(0, len(frame))], kind
+            bad = bytearray(frame)
+            bad[len(frame) // 2] ^= 0x01
+            assert chance_frames(bytes(bad), set()) == {"ubx": [], "ashtech": [], "text": []}, kind
+    assert fletcher8(b"\x06\x01\x03\x00\xf0\x01\x00") == b"\xfb\x11"   # CFG-MSG NMEA GLL off

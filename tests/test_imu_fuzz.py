@@ -6,16 +6,19 @@
   record carries an impossible value.
 * Serial: good frames of all three sensors, CRC-valid but semantically bad frames (unknown
   sensor, wrong word count, repeated sequence number) and garbage (random bytes, truncated and
-  corrupted frames, false sync) in one byte stream, cut into random reads, through the bridge
-  parser and the decoder: nothing raises, the parser resynchronises at the next good frame and
-  loses none, and its byte accounting and the decoder's rejection counters add up. The only
-  admitted loss is the CRC's own limit: a truncated or corrupted frame completed by the bytes
-  that follow it with a matching CRC by chance (2^-16) may swallow the frame after it; such a
-  collision shows as an unexpected frame, and the long run checks how rare it is.
+  corrupted frames, false sync, wrong version) in one byte stream, cut into random reads,
+  through the bridge parser and the decoder, judged against the frames the generator wrote:
+  the parser returns exactly those, in order, and nothing else; at every other sync pair it
+  rejects for the reason the frame layout gives (version, length, CRC: this file's own CRC),
+  and its byte accounting and the decoder's rejection counters add up. The only admitted
+  loss is the CRC's own limit: where a damaged frame completed by the bytes after it passes the
+  CRC by chance (2^-16; found by the same independent check), the written frames it overlaps
+  may be lost; the long run checks how rare that is.
 * CAN: good messages, random messages, mutated good messages (other prefix, unknown sensor,
   wrong DLC, remote, error frame, standard id) and malformed records, one per read as the CAN
-  reader delivers them: every good frame arrives, every other message is counted under the
-  reason an independent classification gives.
+  reader delivers them: exactly the messages sent that are valid come out, in order (good
+  ones with their words), and every other message is counted under the reason an independent
+  classification gives.
 
 The default run uses hypothesis (a few hundred examples each); the slow run feeds 10^5
 seeded random streams per transport and 10^5 random frames to the decoder.
@@ -29,7 +32,7 @@ import random
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 from core.frames import ACC_DTYPE, FLAG_ALARM, FLAG_GAP, FLAG_OVERFLOW, FLAG_SATURATED, GYRO_DTYPE, MAG_DTYPE
 from core.ring import Ring
@@ -150,15 +153,27 @@ def garbage(rng: random.Random, pool: list[BridgeFrame]) -> bytes:
     return bytes(b)
 
 
+def crc16_ccitt_false(data: bytes) -> int:
+    """Bit by bit from the definition (poly 0x1021, init 0xFFFF, no reflection, no final XOR),
+    independent of the parser's ``binascii.crc_hqx``."""
+    crc = 0xFFFF
+    for b in data:
+        crc ^= b << 8
+        for _ in range(8):
+            crc = (crc << 1) ^ 0x1021 if crc & 0x8000 else crc << 1
+            crc &= 0xFFFF
+    return crc
+
+
 def serial_stream(rng: random.Random, n_ticks: int, n_bad: int, n_garbage: int):
-    """(bytes, expected frames in order, number of garbage pieces)."""
+    """(bytes, [(start, end, frame)] of every frame written whole, in order)."""
     good = good_frames(rng, n_ticks)
     pieces: list = [("frame", f) for f in good]
     for _ in range(n_garbage):
         pieces.insert(rng.randint(0, len(pieces)), ("garbage", None))
     for _ in range(n_bad):
         pieces.insert(rng.randint(0, len(pieces)), ("bad", None))
-    data, expected, last = bytearray(), [], {}
+    data, written, last = bytearray(), [], {}
     for kind, f in pieces:
         if kind == "garbage":
             data += garbage(rng, good)
@@ -167,15 +182,41 @@ def serial_stream(rng: random.Random, n_ticks: int, n_bad: int, n_garbage: int):
             f = bad_frame(rng, last)
         elif f.sensor_id in KNOWN:
             last[f.sensor_id] = f
-        data += encode_frame(f.sensor_id, f.seq, f.t_us, f.words)
-        expected.append(f)
+        raw = encode_frame(f.sensor_id, f.seq, f.t_us, f.words)
+        written.append((len(data), len(data) + len(raw), f))
+        data += raw
     data += bytes(bridge.MAX_FRAME_LEN)            # flush: resolves a false sync at the end
-    return bytes(data), expected, n_garbage
+    return bytes(data), written
+
+
+def false_syncs(data: bytes, written) -> tuple[dict, list]:
+    """What the parser must do at every sync pair outside the written frames, from the frame
+    layout (bridge module docstring) and this file's CRC: counts per rejection reason, and the
+    spans of chance frames (version 1, n <= 16 and a matching CRC by chance)."""
+    inside = [(a, e) for a, e, _ in written]
+    counts = {"bad_version": 0, "bad_length": 0, "crc_errors": 0}
+    chance = []
+    p = data.find(bridge.SYNC)
+    while p >= 0:
+        if not any(a <= p < e for a, e in inside):
+            n = data[p + 10]
+            end = p + 11 + 2 * n
+            if data[p + 2] != 1:
+                counts["bad_version"] += 1
+            elif n > 16:
+                counts["bad_length"] += 1
+            elif crc16_ccitt_false(data[p + 2:end]) != data[end] | data[end + 1] << 8:
+                counts["crc_errors"] += 1
+            else:
+                chance.append((p, end + 2))
+        p = data.find(bridge.SYNC, p + 1)
+    return counts, chance
 
 
 def check_serial(rng: random.Random, n_ticks: int, n_bad: int, n_garbage: int) -> int:
-    """Run one stream; the number of CRC collisions (unexpected frames) seen."""
-    data, expected, n_garbage = serial_stream(rng, n_ticks, n_bad, n_garbage)
+    """Run one stream against the frames written into it; the number of chance frames in it."""
+    data, written = serial_stream(rng, n_ticks, n_bad, n_garbage)
+    rejections, chance = false_syncs(data, written)
     p = BridgeParser()
     got, pos, t_rx = [], 0, 10**12
     while pos < len(data):
@@ -184,29 +225,22 @@ def check_serial(rng: random.Random, n_ticks: int, n_bad: int, n_garbage: int) -
         got += p.feed(data[pos:pos + n], t_rx)
         pos += n
     key = lambda f: (f.sensor_id, f.seq, f.t_us, f.words)  # noqa: E731
-    exp_keys = [key(f) for f in expected]
-    lost, bogus, i = 0, 0, 0
-    for g in map(key, got):
-        if i < len(exp_keys) and g == exp_keys[i]:
-            i += 1
-            continue
-        k = next((k for k in range(i, len(exp_keys)) if exp_keys[k] == g), None)
-        if k is None:
-            bogus += 1                             # a CRC collision
-            continue
-        lost += k - i
-        i = k + 1
-    lost += len(exp_keys) - i
-    assert lost <= 3 * bogus, f"{lost} good frames lost with {bogus} CRC collisions"
-    assert bogus <= n_garbage
     c = p.counters
     framed = sum(bridge.MIN_FRAME_LEN + 2 * len(f.words) for f in got)
     assert c["bytes"] == len(data) == framed + c["skipped_bytes"]     # every byte accounted for
     assert c["frames"] == len(got)
-    if n_garbage:
-        assert c["skipped_bytes"] > 0 or bogus
     decode_and_check(got)
-    return bogus
+    if chance:
+        # a damaged frame completed to a valid one by the bytes after it (CRC match by chance):
+        # only the written frames it overlaps may be lost
+        safe = [key(f) for a, e, f in written if not any(a < ce and ca < e for ca, ce in chance)]
+        it = iter(map(key, got))
+        assert all(any(k == g for g in it) for k in safe)
+        return len(chance)
+    # exact: every written frame, in order, nothing else; every false sync rejected for its reason
+    assert [key(g) for g in got] == [key(f) for _, _, f in written]
+    assert {k: c[k] for k in rejections} == rejections
+    return 0
 
 
 def can_items(rng: random.Random, n_ticks: int, n_bad: int):
@@ -255,6 +289,15 @@ def random_can_item(rng: random.Random):
     return cb.encode_record(arb_id, data, ext, rtr, err), classify(arb_id, ext, rtr, err, n)
 
 
+def sent_key(record: bytes, outcome) -> tuple:
+    """(sensor id, seq, words) of a good message; (sensor id, seq) of a random valid one, read
+    from its identifier (prefix 5 bits | sensor id 8 | seq 16)."""
+    if isinstance(outcome, BridgeFrame):
+        return outcome.sensor_id, outcome.seq, outcome.words
+    arb_id = int.from_bytes(record[:4], "little") & cb.CAN_EFF_MASK
+    return (arb_id >> 16) & 0xFF, arb_id & 0xFFFF
+
+
 def check_can(rng: random.Random, n_ticks: int, n_bad: int) -> None:
     items = can_items(rng, n_ticks, n_bad)
     p = cb.CanBridgeParser()
@@ -262,16 +305,11 @@ def check_can(rng: random.Random, n_ticks: int, n_bad: int) -> None:
     for data, _ in items:
         t_rx += rng.randint(0, 2_000_000)
         got += p.feed(data, t_rx)
-    good = [o for _, o in items if isinstance(o, BridgeFrame)]
-    n_valid_random = sum(1 for _, o in items if o == "valid")
-    # every good frame arrives, in order, with its words; random valid messages are extra
-    key = lambda f: (f.sensor_id, f.seq)  # noqa: E731
-    it = iter(map(key, got))
-    assert all(any(k == g for g in it) for k in map(key, good))
-    assert len(got) == len(good) + n_valid_random
-    good_keys = {key(f): f.words for f in good}
-    matched = [g for g in got if key(g) in good_keys and g.words == good_keys[key(g)]]
-    assert len(matched) >= len(good)
+    # exactly the frames sent, in order: every good message with its words, and the random
+    # messages that happen to be valid (our prefix, a known sensor, its DLC) by their id
+    expected = [sent_key(d, o) for d, o in items if isinstance(o, BridgeFrame) or o == "valid"]
+    assert [(g.sensor_id, g.seq, g.words)[:len(e)] for g, e in zip(got, expected)] == expected
+    assert len(got) == len(expected)
     c = p.counters
     for reason in ("foreign", "unknown_sensor", "bad_dlc", "remote_frames", "error_frames", "bad_records"):
         assert c[reason] == sum(1 for _, o in items if o == reason), reason
@@ -299,6 +337,7 @@ def test_decoder_any_frames(frames):
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.randoms(use_true_random=False), st.integers(0, 8), st.integers(0, 6), st.integers(0, 6))
+@example(random.Random(2), 8, 2, 6)          # damaged frames that only the CRC rejects
 def test_serial_stream(rng, n_ticks, n_bad, n_garbage):
     check_serial(rng, n_ticks, n_bad, n_garbage)
 
@@ -357,7 +396,7 @@ def test_serial_streams_long():
         n_garbage = rng.randint(0, 4)
         collisions += check_serial(rng, rng.randint(1, 4), rng.randint(0, 3), n_garbage)
         garbage_pieces += n_garbage
-    print(f"\n10^5 serial streams: {garbage_pieces} garbage pieces, {collisions} CRC collisions")
+    print(f"\n10^5 serial streams: {garbage_pieces} garbage pieces, {collisions} chance CRC matches")
     assert collisions <= max(3, garbage_pieces * 2**-12)
 
 

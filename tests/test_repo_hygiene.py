@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+import mutation_probe as probe
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -61,3 +63,15 @@ def test_zenoh_session_config_is_loopback_without_scouting():
     conf = session_config("peer", listen=["tcp/127.0.0.1:17999"], connect=[])
     assert conf.get_json("scouting/multicast/enabled") == "false"
     assert conf.get_json("listen/endpoints") == '["tcp/127.0.0.1:17999"]'
+
+
+def test_checksum_lines_keep_their_marker():
+    """tests/mutation_probe.py disables every checksum / CRC comparison marked '# checksum-check'
+    and needs the fuzz tests to fail: each frame parser keeps at least one marked line, and each
+    marked line holds exactly one ``==`` / ``!=`` comparison it can make always-pass."""
+    marks = probe.marked_lines()
+    assert probe.check_required(marks) == []
+    for path, line, _ in marks:
+        m = probe.mutant_of(probe.ROOT, path, line)
+        assert m.after != m.before and m.after.count("True") + m.after.count("False") > \
+            m.before.count("True") + m.before.count("False"), m

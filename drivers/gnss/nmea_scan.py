@@ -39,6 +39,6 @@ def match(buf: bytes | bytearray, start: int, end: int) -> tuple[int, int]:
             return NEED_MORE, 0
         return BAD, 0
     m = _SENTENCE.fullmatch(buf, start, nl + 1)
-    if m is None or checksum(m.group(1)) != int(m.group(2), 16):
+    if m is None or checksum(m.group(1)) != int(m.group(2), 16):  # checksum-check
         return BAD, 0
     return OK, nl + 1

@@ -132,7 +132,7 @@ class BridgeParser(SkipCounter):
             if len(buf) < end + CRC_LEN:
                 break
             (crc,) = _CRC.unpack_from(buf, end)
-            if crc != crc16_ccitt_false(bytes(buf[2:end])):
+            if crc != crc16_ccitt_false(bytes(buf[2:end])):  # checksum-check
                 c["crc_errors"] += 1
                 self._skip(1)
                 continue

@@ -197,8 +197,8 @@ def decode(message: bytes) -> McaRecord | PbnRaw | SnvRaw:
 def decode_body(mid: bytes, body: bytes) -> McaRecord | PbnRaw | SnvRaw | None:
     """Body + checksum -> record, or None if the checksum does not match."""
     if mid == b"MCA":
-        return McaRecord(*_MCA.unpack(body[:-1])) if xor8(body[:-1]) == body[-1] else None
-    if word_sum16(body[:-2]) != _U2.unpack(body[-2:])[0]:
+        return McaRecord(*_MCA.unpack(body[:-1])) if xor8(body[:-1]) == body[-1] else None  # checksum-check
+    if word_sum16(body[:-2]) != _U2.unpack(body[-2:])[0]:  # checksum-check
         return None
     return PbnRaw(*_PBN.unpack(body[:-2])) if mid == b"PBN" else SnvRaw(*_SNV.unpack(body[:-2]))
 

@@ -129,7 +129,7 @@ class UbxFramer(SkipCounter):
             if n < end + 2:
                 break
             body = memoryview(buf)[pos + 2:end]
-            ok = checksum(body) == buf[end:end + 2]
+            ok = checksum(body) == buf[end:end + 2]  # checksum-check
             if not ok:
                 body.release()
                 c["crc_errors"] += 1
