@@ -1,15 +1,24 @@
-"""Bad input to the ambiguity search: a clear AmbiguityInputError, never a hang or a crash."""
+"""Bad input to the ambiguity search: a clear AmbiguityInputError, never a hang or a crash.
+
+The fuzz tests mix valid problems with the same problems given one defect (and, for LAMBDA,
+arbitrary arrays): a valid problem must be solved and its answer checked (squared norms
+recomputed, the m best against rounding and unit steps, the constrained candidates inside
+their windows by eq. (2) solved here), a defect must get its error; each test counts how often
+each path ran and requires both to have run many times.
+"""
 
 from __future__ import annotations
 
 import math
+from collections import Counter
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import event, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from analysis.ambiguity_problems import baseline_enu, random_sky, single_epoch_problem
 from core.gnss.ambiguity import (AmbiguityInputError, SearchStatus, constrained_search, ils_search,
                             lambda_search, ratio_test)
 
@@ -62,19 +71,111 @@ def test_hard_problem_reports_the_budget():
     assert r.exhausted and r.nodes == 2000
 
 
-@settings(max_examples=200, deadline=None)
-@given(Q=hnp.arrays(np.float64, st.tuples(st.integers(1, 6), st.integers(1, 6)),
-                    elements=st.floats(allow_nan=True, allow_infinity=True, width=64)),
-       a=hnp.arrays(np.float64, st.integers(0, 6), elements=st.floats(-1e6, 1e6)))
-def test_fuzz_lambda_never_crashes(Q, a):
+# ---- fuzz: valid problems, the same with one defect, and arbitrary arrays -------------------
+
+def sqnorm(a, Q, z) -> float:
+    e = a - z
+    return float(e @ np.linalg.solve(Q, e))
+
+
+@st.composite
+def lambda_problems(draw):
+    """(a_hat, Q, m): Q = R diag(d) R^T with a random rotation R and eigenvalues d in
+    [1e-2, 1e2] cycles^2 (condition <= 1e4), a_hat anywhere within +-1e4 cycles."""
+    n = draw(st.integers(1, 6))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    R, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    d = np.array(draw(st.lists(st.floats(1e-2, 1e2), min_size=n, max_size=n)))
+    Q = (R * d) @ R.T
+    Q = 0.5 * (Q + Q.T)
+    a = np.array(draw(st.lists(st.floats(-1e4, 1e4), min_size=n, max_size=n)))
+    return a, Q, draw(st.integers(1, 3))
+
+
+def _defect(kind, a, Q, m):
+    """The valid problem (a, Q, m) with one defect -> (a, Q, m, message the error must contain)."""
+    n = a.shape[0]
+    if kind == "empty":
+        return np.zeros(0), np.zeros((0, 0)), m, "non-empty"
+    if kind == "matrix a":
+        return a.reshape(n, 1), Q, m, "non-empty vector"
+    if kind == "shape":
+        return a, Q[:, :-1], m, "shape"
+    if kind == "asymmetric" and n > 1:
+        Q = Q.copy()
+        Q[0, -1] += 0.5 * math.sqrt(Q[0, 0] * Q[-1, -1])
+        return a, Q, m, "symmetric"
+    if kind in ("indefinite", "asymmetric"):          # (n = 1 cannot be asymmetric)
+        w, V = np.linalg.eigh(Q)
+        w[0] = -w[0]
+        return a, (V * w) @ V.T, m, "positive definite"
+    if kind == "nan a":
+        return np.where(np.arange(n) == 0, np.nan, a), Q, m, "finite"
+    if kind == "inf Q":
+        return a, np.where(np.eye(n) > 0, np.inf, Q), m, "finite"
+    assert kind == "bad m"
+    return a, Q, m + 1000, "m must"
+
+
+LAMBDA_DEFECTS = ("empty", "matrix a", "shape", "asymmetric", "indefinite", "nan a", "inf Q", "bad m")
+
+lambda_cases = st.one_of(
+    st.tuples(st.just("valid"), lambda_problems()),
+    st.tuples(st.sampled_from(LAMBDA_DEFECTS), lambda_problems()),
+    st.tuples(st.just("arbitrary"), st.tuples(
+        hnp.arrays(np.float64, st.integers(0, 6), elements=st.floats(-1e6, 1e6)),
+        hnp.arrays(np.float64, st.tuples(st.integers(1, 6), st.integers(1, 6)),
+                   elements=st.floats(allow_nan=True, allow_infinity=True, width=64)),
+        st.just(2))),
+)
+
+
+def check_lambda_case(kind, problem) -> str:
+    """Run one case; the path it took ("solved", "rejected", "budget")."""
+    a, Q, m = problem
+    if kind in LAMBDA_DEFECTS:
+        a, Q, m, what = _defect(kind, a, Q, m)
+        with pytest.raises(AmbiguityInputError, match=what):
+            lambda_search(a, Q, m=m, max_nodes=20_000)
+        return "rejected"
     try:
-        F, s = lambda_search(a, Q, max_nodes=20_000)
+        F, s = lambda_search(a, Q, m=m, max_nodes=20_000)
     except AmbiguityInputError:
-        return
-    except Exception as e:                           # budget is a legitimate outcome too
-        assert type(e).__name__ == "SearchBudgetExhausted"
-        return
-    assert F.shape == (2, a.shape[0]) and np.all(np.diff(s) >= 0)
+        assert kind == "arbitrary"                   # a valid problem is never refused
+        return "rejected"
+    except SearchBudgetExhausted:
+        assert kind == "arbitrary"                   # n <= 6, condition <= 1e4: far within budget
+        return "budget"
+    n = a.shape[0]
+    assert F.shape == (m, n) and F.dtype == np.int64 and np.all(np.diff(s) >= 0)
+    if kind == "valid":
+        # the squared norms, recomputed; distinct candidates
+        np.testing.assert_allclose(s, [sqnorm(a, Q, z) for z in F], rtol=1e-7, atol=1e-9)
+        assert len({tuple(z) for z in F}) == m
+        # the m best: rounding a_hat and every unit step from the best are no better than the
+        # m-th candidate unless they are among the candidates
+        tries = [np.rint(a)] + [F[0] + sign * np.eye(n, dtype=np.int64)[i] for i in range(n) for sign in (-1, 1)]
+        found = {tuple(z) for z in F}
+        s_last = sqnorm(a, Q, F[-1])                  # both sides computed here (a_hat up to 1e4)
+        for z in tries:
+            if tuple(z.astype(np.int64)) not in found:
+                assert sqnorm(a, Q, z) >= s_last * (1 - 1e-9) - 1e-9
+    return "solved"
+
+
+def test_fuzz_lambda_valid_and_bad_input():
+    """Valid problems are solved (the m best, squared norms recomputed), each defect gets its
+    clear error, arbitrary arrays never crash; both paths run often (counted per input kind)."""
+    paths: Counter = Counter()
+
+    @settings(max_examples=300, deadline=None)
+    @given(lambda_cases)
+    def run(case):
+        paths[case[0] if case[0] in ("valid", "arbitrary") else "defect", check_lambda_case(*case)] += 1
+
+    run()
+    print("\nlambda_search fuzz paths:", dict(paths))
+    assert paths["valid", "solved"] >= 30 and paths["defect", "rejected"] >= 30, paths
 
 
 @pytest.mark.parametrize("kwargs, what", [
@@ -136,10 +237,128 @@ def test_fuzz_constrained_terminates(seed, scale):
         res = constrained_search(phi + rng.normal(0, 1, n), Q, G, phi, [0, 1, 2], m=2,
                                  max_nodes=50_000, **kw)
     except AmbiguityInputError:
+        event("refused")
         return
+    event(f"status {res.status.name}")
     assert res.nodes <= 50_000
     assert res.status in (SearchStatus.OK, SearchStatus.NONE, SearchStatus.BUDGET)
     assert len(res.candidates) <= 2 and np.all(np.diff(res.sqnorm) >= 0)
+
+
+# ---- fuzz of the constrained search: valid problems and the same with one defect --------------
+
+@st.composite
+def constrained_problems(draw):
+    """(keyword arguments, true integers) of a simulated single-epoch problem
+    (analysis.ambiguity_problems) with random windows around the true baseline."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    k = draw(st.integers(5, 10))
+    length = draw(st.floats(0.1, 2.0))
+    yaw, pitch = draw(st.floats(-math.pi, math.pi)), draw(st.floats(-0.5, 0.5))
+    while True:
+        los, el = random_sky(k, rng)
+        pr = single_epoch_problem(los, el, baseline_enu(length, yaw, pitch), rng,
+                                  sigma_phase_m=0.002, sigma_code_m=0.3)
+        if len(pr.primary) == 3:
+            break
+    kw = dict(a_hat=pr.a_hat, Q=pr.Q, G_cyc_per_m=pr.G, phi_dd_cyc=pr.phi, primary=list(pr.primary),
+              m=draw(st.integers(1, 3)), max_nodes=200_000, dd_phase_cov_cyc2=pr.phase_cov)
+    if draw(st.booleans()):
+        kw.update(length_m=length, dlength_m=draw(st.floats(0.05, 0.3)))
+    if draw(st.booleans()):
+        kw.update(pitch_rad=pitch, dpitch_rad=draw(st.floats(0.1, 1.0)))
+    if draw(st.booleans()):
+        kw.update(yaw_rad=yaw + draw(st.floats(-0.2, 0.2)), dyaw_rad=draw(st.floats(0.3, 3.0)))
+    return kw, pr.N.astype(np.int64)
+
+
+CONSTRAINED_DEFECTS = {
+    "G shape": (lambda kw: {"G_cyc_per_m": kw["G_cyc_per_m"][:, :2]}, "G must"),
+    "phi shape": (lambda kw: {"phi_dd_cyc": kw["phi_dd_cyc"][:-1]}, "phi_dd"),
+    "nan G": (lambda kw: {"G_cyc_per_m": np.where(np.eye(*kw["G_cyc_per_m"].shape) > 0, np.nan,
+                                                  kw["G_cyc_per_m"])}, "finite"),
+    "inf phi": (lambda kw: {"phi_dd_cyc": np.concatenate([[np.inf], kw["phi_dd_cyc"][1:]])}, "finite"),
+    "repeated primary": (lambda kw: {"primary": kw["primary"][:2] + kw["primary"][:1]}, "distinct"),
+    "primary out of range": (lambda kw: {"primary": kw["primary"][:2] + [len(kw["a_hat"])]}, "distinct"),
+    "dependent primaries": (lambda kw: {"G_cyc_per_m": _dependent(kw["G_cyc_per_m"], kw["primary"])},
+                            "linearly dependent"),
+    "length alone": (lambda kw: {"length_m": 0.5, "dlength_m": None}, "together"),
+    "negative length": (lambda kw: {"length_m": -0.5, "dlength_m": 0.1}, "length_m must be > 0"),
+    "zero tolerance": (lambda kw: {"length_m": 0.5, "dlength_m": 0.0}, "dlength_m"),
+    "nan pitch": (lambda kw: {"pitch_rad": math.nan, "dpitch_rad": 0.1}, "finite"),
+    "pitch outside": (lambda kw: {"pitch_rad": 3.0, "dpitch_rad": 0.5}, "outside"),
+    "yaw tolerance": (lambda kw: {"yaw_rad": 0.0, "dyaw_rad": 4.0}, "dyaw_rad"),
+    "indefinite Q": (lambda kw: {"Q": -kw["Q"]}, "positive definite"),
+    "phase cov": (lambda kw: {"dd_phase_cov_cyc2": -kw["dd_phase_cov_cyc2"]}, "positive definite"),
+    "too few": (lambda kw: {k: kw[k][:2] for k in ("a_hat", "G_cyc_per_m", "phi_dd_cyc")}
+                | {"Q": kw["Q"][:2, :2], "primary": [0, 1, 0], "dd_phase_cov_cyc2": None}, "n >= 3"),
+}
+
+
+def _dependent(G, primary):
+    G = G.copy()
+    G[primary[2]] = G[primary[0]] + G[primary[1]]
+    return G
+
+
+def _run_constrained(kw):
+    kw = {k: v for k, v in kw.items() if v is not None}
+    return constrained_search(kw.pop("a_hat"), kw.pop("Q"), kw.pop("G_cyc_per_m"), kw.pop("phi_dd_cyc"),
+                              kw.pop("primary"), **kw)
+
+
+def check_constrained_case(kind, problem) -> str:
+    kw, truth = problem
+    if kind != "valid":
+        change, what = CONSTRAINED_DEFECTS[kind]
+        with pytest.raises(AmbiguityInputError, match=what):
+            _run_constrained({**kw, **change(kw)})
+        return "rejected"
+    res = _run_constrained(kw)
+    G, phi, p = kw["G_cyc_per_m"], kw["phi_dd_cyc"], kw["primary"]
+
+    def primary_baseline(z):                     # eq. (2), solved here
+        return np.linalg.solve(G[p], phi[p] - z[p])
+
+    def feasible(r) -> bool:
+        length = np.linalg.norm(r)
+        yaw_off = (math.atan2(r[0], r[1]) - kw.get("yaw_rad", 0.0) + math.pi) % (2 * math.pi) - math.pi
+        return ((abs(length - kw["length_m"]) <= kw["dlength_m"] + 1e-9 if "length_m" in kw else True)
+                and (abs(math.asin(r[2] / length) - kw["pitch_rad"]) <= kw["dpitch_rad"] + 1e-9
+                     if "pitch_rad" in kw else True)
+                and (abs(yaw_off) <= kw["dyaw_rad"] + 1e-9 if "yaw_rad" in kw else True))
+
+    assert res.status in (SearchStatus.OK, SearchStatus.NONE) and len(res.candidates) <= kw["m"]
+    np.testing.assert_allclose(res.sqnorm, [sqnorm(kw["a_hat"], kw["Q"], z) for z in res.candidates],
+                               rtol=1e-7, atol=1e-9)
+    assert np.all(np.diff(res.sqnorm) >= 0) and len({tuple(z) for z in res.candidates}) == len(res.candidates)
+    for z, r_p in zip(res.candidates, res.baseline_primary_m):
+        np.testing.assert_allclose(r_p, primary_baseline(z), atol=1e-9)
+        assert feasible(r_p)
+    if not feasible(primary_baseline(truth)):    # the noise put the truth outside a window
+        return "solved, truth outside"
+    # a feasible vector exists (the truth): the search finds one at least as good
+    assert res.status == SearchStatus.OK and len(res.candidates) >= 1
+    best = sqnorm(kw["a_hat"], kw["Q"], res.candidates[0])     # both computed here (a_hat ~ 1e4 cycles)
+    assert best <= sqnorm(kw["a_hat"], kw["Q"], truth) * (1 + 1e-9) + 1e-9
+    return "solved"
+
+
+def test_fuzz_constrained_valid_and_bad_input():
+    """Simulated problems with windows around the true baseline are solved (feasible
+    candidates, squared norms recomputed; when the truth is feasible, a candidate at least as good
+    as the truth); each defect gets its clear error; both paths run often (counted)."""
+    paths: Counter = Counter()
+
+    @settings(max_examples=150, deadline=None)
+    @given(st.tuples(st.one_of(st.just("valid"), st.sampled_from(tuple(CONSTRAINED_DEFECTS))),
+                     constrained_problems()))
+    def run(case):
+        paths[check_constrained_case(*case)] += 1
+
+    run()
+    print("\nconstrained_search fuzz paths:", dict(paths))
+    assert paths["solved"] + paths["solved, truth outside"] >= 30 and paths["rejected"] >= 30, paths
 
 
 def test_ratio_test_rejects_garbage():
