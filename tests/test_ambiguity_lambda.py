@@ -21,8 +21,6 @@ import pytest
 from analysis.ambiguity_problems import baseline_enu, random_sky, single_epoch_problem
 from core.gnss.ambiguity import SearchBudgetExhausted, ils_search, lambda_search, ratio_test
 
-cssrlib_mlambda = pytest.importorskip("cssrlib.mlambda").mlambda
-
 # ---- RTKLIB test/utest/t_lambda.c ---------------------------------------------------------
 A1 = np.array([1585184.171, -6716599.430, 3915742.905, 7627233.455, 9565990.879, 989457273.200])
 Q1 = np.array([
@@ -80,8 +78,10 @@ def sqnorm(a, Q, z):
 
 
 def assert_same_as_cssrlib(a, Q, m=2):
+    """Only the tests that compare with cssrlib need it (a test dependency, pyproject.toml)."""
+    mlambda = pytest.importorskip("cssrlib.mlambda").mlambda
     F, s = lambda_search(a, Q, m=m)
-    Fc, sc, _, _ = cssrlib_mlambda(a, Q, ncands=m)
+    Fc, sc, _, _ = mlambda(a, Q, ncands=m)
     np.testing.assert_array_equal(F, np.rint(Fc.T).astype(np.int64))
     np.testing.assert_allclose(s, sc, rtol=1e-9, atol=1e-9)
 

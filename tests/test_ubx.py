@@ -5,6 +5,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import struct
+from collections import Counter, defaultdict
+from functools import reduce
+from operator import xor
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +53,37 @@ def test_checksum_and_frame_against_pyubx2():
         assert ubx.encode_frame(raw[2], raw[3], raw[6:-2]) == raw
 
 
+def log_contents(data: bytes) -> dict:
+    """What a walk through a log by the frames' own length fields and the sentences' line ends
+    finds, independent of the parser: UBX frames per (class, id), NMEA sentences (each with a
+    valid XOR checksum), GPS L1 C/A measurements of the RAWX (gnssId 0, sigId 0: payload
+    offsets 20 and 22 of each 32-byte block), and the subframe id of each GPS L1 C/A SFRBX (the
+    HOW, word 2, data bits 20-22 = bits 10..8 of the right-aligned 30-bit word: IS-GPS-200
+    20.3.3.2, ../shared/reference/device-formats.md 1.2) per PRN."""
+    out = {"frames": Counter(), "nmea": 0, "gps_l1_obs": 0, "subframes": defaultdict(list)}
+    pos = 0
+    while pos < len(data):
+        if data[pos:pos + 2] == ubx.SYNC:
+            n = 8 + struct.unpack_from("<H", data, pos + 4)[0]
+            frame = data[pos:pos + n]
+            pos += n
+            out["frames"][frame[2:4]] += 1
+            payload = frame[6:-2]
+            if frame[2:4] == b"\x02\x15":
+                out["gps_l1_obs"] += sum(payload[16 + 32 * k + 20] == 0 and payload[16 + 32 * k + 22] == 0
+                                         for k in range(payload[11]))
+            elif frame[2:4] == b"\x02\x13" and payload[0] == 0 and payload[2] == 0:
+                how = struct.unpack_from("<I", payload, 8 + 4)[0]
+                out["subframes"][payload[1]].append((how >> 8) & 7)
+        else:
+            end = data.index(b"\n", pos) + 1
+            body, _, ck = data[pos + 1:end].rstrip(b"\r\n").partition(b"*")
+            assert data[pos:pos + 1] == b"$" and int(ck, 16) == reduce(xor, body, 0)
+            out["nmea"] += 1
+            pos = end
+    return out
+
+
 @pytest.mark.skipif(not FULL.exists(), reason="shared real data not on this machine")
 def test_full_real_log_parses_completely():
     data = FULL.read_bytes()
@@ -58,17 +92,25 @@ def test_full_real_log_parses_completely():
     for k in range(0, len(data), 4096):                 # serial-sized reads
         frames += p.feed(data[k:k + 4096])
     c = p.counters
-    assert (c["rawx"], c["sfrbx"], c["nav_pvt"]) == (536, 2328, 536)
-    assert c["nmea"] == 2010                            # 536 x RMC/GGA/GLL + 402 TXT
-    assert c["frames"] == 3400 and c["bytes"] == len(data)
+    log = log_contents(data)
+    n = log["frames"]
+    assert (c["rawx"], c["sfrbx"], c["nav_pvt"]) == (n[b"\x02\x15"], n[b"\x02\x13"], n[b"\x01\x07"]) \
+        == (536, 2328, 536)                             # as the shared SOURCE.txt lists them
+    assert c["nmea"] == log["nmea"] == 2010             # 536 x RMC/GGA/GLL + 402 TXT (tests/data SOURCE.txt)
+    assert c["frames"] == sum(n.values()) and c["bytes"] == len(data)
     assert c["crc_errors"] == c["skipped_bytes"] == c["resyncs"] == c["bad_length"] == c["bad_class"] == 0
     assert c["other_messages"] == 0
-    assert (c["sfrbx_gps_l1"], c["lnav_subframes"], c["lnav_parity"]) == (80, 80, 0)
-    assert c["ephemerides"] == 4 and c["lnav_almanac_pages"] == 23
-    assert c["gps_l1_obs"] == 3842                      # 7.2 GPS L1 C/A per epoch (SOURCE.txt)
+    sf = log["subframes"]
+    n_l1 = sum(map(len, sf.values()))
+    assert (c["sfrbx_gps_l1"], c["lnav_subframes"], c["lnav_parity"]) == (n_l1, n_l1, 0) == (80, 80, 0)
+    # subframes 4 and 5 are almanac pages; the PRNs with all of subframes 1-3 give ephemerides
+    assert c["lnav_almanac_pages"] == sum(i in (4, 5) for ids in sf.values() for i in ids)
+    complete = sorted(prn for prn, ids in sf.items() if {1, 2, 3} <= set(ids))
+    assert c["ephemerides"] == len(complete)
+    assert sorted(f.prn for f in frames if isinstance(f, KeplerEphemeris)) == complete == [10, 23, 27, 32]
+    assert c["gps_l1_obs"] == log["gps_l1_obs"]         # 7.2 GPS L1 C/A per epoch (SOURCE.txt)
     kinds = [type(f) for f in frames]
     assert kinds.count(GnssEpoch) == 536 and kinds.count(ReceiverPosition) == 536
-    assert sorted(f.prn for f in frames if isinstance(f, KeplerEphemeris)) == [10, 23, 27, 32]
     epochs = [f for f in frames if isinstance(f, GnssEpoch)]
     assert epochs[0].gps_week == 2381 and epochs[0].tow_s == pytest.approx(408639.748, abs=1e-3)
     assert epochs[-1].tow_s == pytest.approx(408773.498, abs=1e-3)
