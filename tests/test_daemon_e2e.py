@@ -1,13 +1,16 @@
 """End to end: `compass sim` and `compass run` as separate processes on pseudo-terminals,
 zenoh subscriber here. Gyro, accelerometer and magnetometer frames go through the daemon (its
-status counts their records). The published yaw follows the scenario truth within 0.5 deg over
-10 s, both processes exit 0 on SIGTERM, and `compass replay` of the daemon's recording
-reproduces every payload the daemon published, twice the same."""
+status counts their records). Judged in simulated time, never by the wall clock: the subscriber
+sees every loop step (consecutive sequence numbers), one sample per simulated tick over 10 s (the
+tick period from the simulator's truth file), and a yaw that follows the truth within 0.5 deg;
+both processes exit 0 on SIGTERM, and `compass replay` of the daemon's recording reproduces
+every payload the daemon published, twice the same."""
 
 import json
 import time
 
 import numpy as np
+import pytest
 
 from procs import Subscription, sigterm, wait_ready
 
@@ -42,6 +45,7 @@ yaw_rate_dps = -20.0
 """
 
 WINDOW_S = 10.0
+TRUTH_EVERY = round(265.0 / 50.0)                      # sim.basic: a truth row every 5th tick
 
 
 def test_sim_daemon_zenoh_truth_and_replay(tmp_path, free_port, write_config, compass):
@@ -78,18 +82,29 @@ def test_sim_daemon_zenoh_truth_and_replay(tmp_path, free_port, write_config, co
     assert rc_sim == 0
     assert not imu.exists()                            # the sim removed its link
 
-    # ---- yaw follows the truth --------------------------------------------------------------
+    # ---- what the subscriber saw, in simulated time -------------------------------------------
     att = [json.loads(a) for a in attitude]
     assert all(a["source"] == "inertial_gyro" for a in att)
     seqs = [a["seq"] for a in att]
-    assert seqs == sorted(seqs)
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))   # every loop step published and seen
     t = np.array([a["t_mono_ns"] for a in att], dtype=np.int64)
+    assert np.all(np.diff(t) > 0)
     sel = t <= t[0] + int(WINDOW_S * 1e9)
     t, yaw = t[sel], np.unwrap(np.array([a["yaw_deg"] for a in att])[sel], period=360.0)
     rows = [json.loads(l) for l in truth_path.read_text().splitlines()]
     tt = np.array([r["t_mono_ns"] for r in rows], dtype=np.int64)
     ty = np.unwrap(np.array([r["yaw_deg"] for r in rows]), period=360.0)
     assert tt[0] < t[0] and tt[-1] > t[-1]
+    # the simulator's tick period from its truth file (a row every TRUTH_EVERY ticks, t_s exact)
+    tick_ns = (rows[-1]["t_s"] - rows[0]["t_s"]) * 1e9 / (TRUTH_EVERY * (len(rows) - 1))
+    assert tick_ns == pytest.approx(1e9 / 265.0, rel=1e-9)
+    # one sample per simulated tick over the window: the samples' times (the bridge clock mapped
+    # to the host clock) span as many ticks as samples were published; 2 ticks for the clock
+    # fit's steps at block ends
+    span_ticks = (t[-1] - t[0]) / tick_ns
+    print(f"\n{len(t)} samples over {span_ticks:.2f} simulated ticks ({WINDOW_S} s)")
+    assert abs(span_ticks - (len(t) - 1)) <= 2
+    assert len(t) - 1 >= WINDOW_S * 1e9 / tick_ns - 2
     truth_at = np.interp(t - tt[0], tt - tt[0], ty)
     err = yaw - truth_at
     err -= err[0]                                      # the daemon's start heading is its own
@@ -97,7 +112,6 @@ def test_sim_daemon_zenoh_truth_and_replay(tmp_path, free_port, write_config, co
           f"truth span {np.ptp(truth_at):.1f} deg")
     assert np.ptp(truth_at) > 50                       # the scenario really turned
     assert np.max(np.abs(err)) < 0.5
-    assert len(t) > 0.95 * WINDOW_S * 265              # (almost) every sample published
 
     # ---- status -----------------------------------------------------------------------------
     st = json.loads(status[-1])
@@ -105,15 +119,17 @@ def test_sim_daemon_zenoh_truth_and_replay(tmp_path, free_port, write_config, co
     assert imu_st["state"] == "open" and imu_st["frames"] > 0 and imu_st["crc_errors"] == 0
     for k in ("bytes", "resyncs", "lost_samples"):
         assert k in imu_st
-    assert 200 < st["loop"]["rate_hz"] < 330 and st["loop"]["worst_lag_ms"] >= 0
+    assert imu_st["lost_samples"] == 0
+    loop = st["loop"]
+    assert loop["rate_hz"] >= 0 and loop["worst_lag_ms"] >= 0      # wall-clock figures: see `compass bench`
     # all three sensors through the daemon: gyro and accelerometer records every tick, the
-    # magnetometer every 26th tick; nothing rejected, no alarm
+    # magnetometer every 26th tick; every gyro record stepped; nothing rejected, no alarm
     dec = imu_st["decoder"]
-    assert dec["gyro_records"] > 0.95 * WINDOW_S * 265
+    assert 0 < loop["steps"] <= dec["gyro_records"]
     assert abs(dec["acc_records"] - dec["gyro_records"]) <= 1
     assert abs(dec["mag_records"] - dec["gyro_records"] / 26) <= 2
-    assert dec["rejected"] == 0 and dec["gaps"] == 0 and not dec["alarm"] and st["alarms"] == []
-    assert dec["clock_resets"] == 0
+    assert dec["rejected"] == 0 and dec["gaps"] == 0 and dec["missing"] == 0 and not dec["alarm"]
+    assert st["alarms"] == [] and dec["clock_resets"] == 0
     print(f"status: loop {st['loop']}")
 
     # ---- replay reproduces the live output ----------------------------------------------------

@@ -4,6 +4,8 @@ Fake receivers in this process (built from the drivers' encoders) answer the dae
 configuration commands like the devices and then stream epochs, positions and ephemerides.
 The daemon's status over zenoh must show, per receiver, the configuration outcome and the
 epoch / ephemeris / position counts, with no parse error; SIGTERM ends it with status 0.
+The configuration's reply wait is set so long that the counts cannot depend on the machine's
+speed (:data:`REPLY_WAIT`).
 """
 
 from __future__ import annotations
@@ -56,6 +58,12 @@ def ashtech_epoch(k: int, ephs) -> bytes:
     out += [ashtech.encode_mca(r) for r in ashtech.mca_records_from_epoch(ep)]
     out += [ashtech.encode_snv(ashtech.snv_from_ephemeris(eph, ep.tow_s)) for eph in ephs]
     return b"".join(out)
+
+
+# Each command waits for its reply up to the longest timeout the configuration allows and is
+# sent once: a slow machine cannot turn a late reply into a timeout and a resent command, so
+# the exact ACK / NAK / timeout counts below do not race the fake receivers' threads.
+REPLY_WAIT = "config_timeout_s = 30.0\nconfig_retries = 0"
 
 
 class FakeReceiver(threading.Thread):
@@ -125,9 +133,11 @@ listen = ["tcp/127.0.0.1:{zport}"]
 [gnss.a]
 type = "ubx"
 port = "{rx['a'].path}"
+{REPLY_WAIT}
 [gnss.b]
 type = "ashtech"
 port = "{rx['b'].path}"
+{REPLY_WAIT}
 [recorder]
 enabled = false
 [state]
@@ -159,6 +169,7 @@ dir = "{tmp_path / 'state'}"
     assert a["state"] == b["state"] == "open"
     assert (a["config_acks"], a["config_naks"], a["config_timeouts"]) == (1, 0, 0)     # one CFG-VALSET
     assert (b["config_acks"], b["config_naks"], b["config_timeouts"]) == (4, 0, 0)     # RCI + 3 RAW
+    assert (rx["a"].commands, rx["b"].commands) == (1, 4)     # what the receivers were sent
     for port in (a, b):
         assert port["crc_errors"] == port["resyncs"] == port["skipped_bytes"] == 0
         assert port["config_failed"] == 0
