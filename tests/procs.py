@@ -14,8 +14,9 @@ import textwrap
 from collections import defaultdict
 from pathlib import Path
 
-from service.config import ZenohConfig
-from service.zenoh_io import client_session
+import zenoh
+
+from service.zenoh_io import session_config
 
 # a scenario's [ports] and [truth] tables: the simulator's pseudo-terminals and truth file in {d}
 SIM_PORTS = """\
@@ -65,8 +66,22 @@ def sigterm(*procs: subprocess.Popen, timeout_s: float = 10.0) -> list[int]:
     return [p.wait(timeout=timeout_s) for p in procs]
 
 
+# zenoh retries a failed connect after 1, 2, 4, 4 ... s by default: a test session opened before
+# the daemon listens would connect up to 4 s late and miss the daemon's first output (its first
+# fixed epoch, the first paired epoch). The test sessions retry every 20..100 ms instead.
+CONNECT_RETRY = {"period_init_ms": 20, "period_max_ms": 100, "period_increase_factor": 1.5}
+
+
+def client(zenoh_port: int) -> zenoh.Session:
+    """A zenoh session that connects to the daemon's loopback endpoint (tcp/127.0.0.1:PORT),
+    listens nowhere, and retries the connection quickly (:data:`CONNECT_RETRY`)."""
+    conf = session_config("peer", [], [f"tcp/127.0.0.1:{zenoh_port}"])
+    conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
+    return zenoh.open(conf)
+
+
 class Subscription:
-    """A zenoh client of the daemon's loopback endpoint (tcp/127.0.0.1:ZENOH_PORT) subscribed to
+    """A zenoh client of the daemon's loopback endpoint (:func:`client`) subscribed to
     KEY. Each sample's payload, JSON-decoded (its text with raw=True), is appended on zenoh's
     thread to ``samples[kind]``, kind the key's last segment ("status", "attitude", "fix");
     read ``samples`` under ``lock``. ``on_message(kind, payload)`` runs under the lock after
@@ -76,7 +91,7 @@ class Subscription:
         self.lock = threading.Lock()
         self.samples: defaultdict[str, list] = defaultdict(list)
         self._raw, self._on_message = raw, on_message
-        self._session = client_session(ZenohConfig(listen=[f"tcp/127.0.0.1:{zenoh_port}"]))
+        self._session = client(zenoh_port)
         self._sub = self._session.declare_subscriber(key, self._on_sample)
 
     def _on_sample(self, s) -> None:

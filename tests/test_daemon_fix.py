@@ -102,6 +102,7 @@ def test_daemon_publishes_fixed_gnss_heading(tmp_path, free_port, write_config, 
         assert f["integrity_ok"] and f["yaw_deg"] is not None and f["sigma_yaw_deg"] < 5.0
         assert f["candidates_visited"] >= 0 and f["satellites"] >= 5
     # heading: never gnss_fixed before the first fixed epoch; then follows the truth
+    assert fixed[0]["fixed_s"] == 0.0, "the subscription missed the daemon's first fixed epoch"
     t_fix0 = fixed[0]["t_mono_ns"]
     assert all(a["source"] != "gnss_fixed" for a in att if a["t_mono_ns"] < t_fix0)
     rows = [r for r in truth if r["type"] == "att"]
