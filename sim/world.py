@@ -31,6 +31,7 @@ import math
 from pathlib import Path
 from typing import Iterator
 
+import can
 import numpy as np
 
 from core.wmm import local_field
@@ -354,7 +355,6 @@ class _Generator:
 def send_can_records(bus, data: bytes) -> int:
     """Put the CAN records of an ``imu`` event (``imu.transport = "can"``) on a python-can bus
     (e.g. ``can.Bus(interface="virtual", channel=...)`` in the daemon's process); returns the count."""
-    import can
     n = 0
     for i in range(len(data) // RECORD_LEN):
         raw_id, length, payload = RECORD.unpack_from(data, i * RECORD_LEN)

@@ -1,4 +1,5 @@
-"""What the GNSS receiver drivers (``drivers.gnss.ubx``, ``drivers.gnss.ashtech``) share: the daemon hooks.
+"""Receiver configuration at start-up: the reply queue, send-and-wait with retries, and the
+configuration thread behind every driver's ``configure`` hook.
 
 The daemon finds a receiver type's driver module through ``drivers.gnss.RECEIVERS``
 (``"ubx"`` -> ``drivers.gnss.ubx``, ``"ashtech"`` -> ``drivers.gnss.ashtech``). Each module provides

@@ -57,6 +57,8 @@ import struct
 import time
 from typing import Any, Callable
 
+import can
+
 from drivers.imu import all_chip_drivers
 from drivers.imu.bridge import BridgeFrame
 from drivers.transport import PortReader
@@ -155,7 +157,6 @@ def decode_payload(sensor_id: int, data: bytes) -> tuple[int, tuple[int, ...]] |
 
 def encode_message(frame: BridgeFrame, prefix: int = ID_PREFIX_DEFAULT):
     """A ``can.Message`` for one bridge frame."""
-    import can
     return can.Message(arbitration_id=can_id(frame.sensor_id, frame.seq, prefix),
                        data=encode_payload(frame.sensor_id, frame.t_us, frame.words),
                        is_extended_id=True)
@@ -283,7 +284,6 @@ def bus_factory(interface: str, channel: str) -> Callable[[], Any]:
     """Opens ``can.Bus(interface=..., channel=...)``: socketcan in production, ``virtual``
     (in-process only) in tests."""
     def open_bus():
-        import can
         return can.Bus(interface=interface, channel=channel)
     return open_bus
 
