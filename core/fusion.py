@@ -9,7 +9,7 @@ Two halves that exchange plain messages, so that the daemon can run them in two 
   filter, Extended LAMBDA in the windows of ``core.gnss.search_windows``, fixed baseline,
   integrity). Input: ``on_frame(frame, t_rx_ns, hint)``; output: one ``FixEvent`` per paired
   epoch (``core.gnss.fix_records``).
-* :class:`Fusion` (the attitude side, the pipeline's estimator, ``core.estimator``): the inertial
+* :class:`Fusion` (the attitude side, the estimator of ``service.pipeline``): the inertial
   filter (``core.attitude``), a short history of its outputs so that a GNSS epoch gets the
   inertial yaw/pitch *at its own measurement instant* (``AttitudeHint``, the centre of the
   search windows and the reference of the attitude gate), the mapping from GPS time to the host
@@ -21,7 +21,11 @@ Two halves that exchange plain messages, so that the daemon can run them in two 
 
 Times: ``t_ns`` values are the host monotonic clock of the samples (DESIGN.md); GNSS epochs are
 mapped to it by the lower envelope of ``t_rx_ns - t_gps`` over recent epochs minus the
-configured receiver output latency ``gnss_latency_s``.
+configured receiver output latency ``gnss_latency_s``, and the same mapping, inverted, gives the
+GPS time of an attitude sample (``AttitudeSample.gps_minus_mono_ns``, None before the first epoch).
+
+Output: :meth:`Fusion.output` returns a ``core.attitude.AttitudeSample`` (radians), ``status()``
+plain counters; the payloads are built in the service (``service.payloads``).
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from collections import deque
 import numpy as np
 
 from core.aiding_switch import AidingSwitch
-from core.attitude import FUSE_YAW
+from core.attitude import FUSE_YAW, AttitudeSample, sample_from_output
 from core.constants import SECONDS_PER_WEEK
 from core.frames import GnssEpoch, KeplerEphemeris
 from core.gnss.engine import GnssEngine
@@ -76,7 +80,8 @@ def gps_datetime(week: int, tow_s: float) -> _dt.datetime:
 
 
 class Fusion:
-    """Estimator (``core.estimator`` protocol): inertial filter + GNSS compass (module docstring).
+    """The attitude loop's estimator (``service.pipeline.Estimator`` protocol): inertial filter +
+    GNSS compass (module docstring).
 
     ``attitude`` is a ``core.attitude.AttitudeFilter``; ``link`` has ``submit(frame, t_rx_ns,
     hint)`` and ``poll() -> [FixEvent]`` (:class:`SyncLink` around a ``core.gnss.engine.GnssEngine``,
@@ -96,6 +101,7 @@ class Fusion:
         self._h_n = 0
         self._acc = None
         self._offsets: deque = deque(maxlen=64)     # t_rx_ns - t_gps_ns of receiver a's epochs
+        self.gps_minus_mono_ns: int | None = None   # GPS time - host time (None: no epoch yet)
         self.t_last_fixed_ns: int | None = None     # measurement time of the last fused fixed yaw
         self.last_fix: FixEvent | None = None
         self.mag_reference_set = False
@@ -145,39 +151,24 @@ class Fusion:
             self.counters["hints"] += 1
         self.link.submit(frame, t_rx_ns, hint)
 
-    def output(self) -> dict | None:
+    def output(self) -> AttitudeSample | None:
+        """The newest estimate: the published yaw sigma and source from the aiding switch, the
+        yaw rate from the bias-corrected body rate; None before the first accepted gyro sample."""
         o = self._out
         if o is None:
             return None
-        t = int(o["t_ns"])
-
-        def deg(x, nd=4):
-            return round(math.degrees(float(x)), nd) if math.isfinite(x) else None
-
-        pay = {"yaw_deg": round(math.degrees(float(o["yaw_rad"])), 4) % 360.0, "pitch_deg": deg(o["pitch_rad"]),
-               "sigma_yaw_deg": deg(self.switch.published_sigma(float(o["sigma_yaw_rad"]))),
-               "sigma_pitch_deg": deg(o["sigma_pitch_rad"]),
-               "source": self.source(t)}
-        if math.isfinite(o["roll_rad"]):
-            pay["roll_deg"] = deg(o["roll_rad"])
-            pay["sigma_roll_deg"] = deg(o["sigma_roll_rad"])
-        # Euler kinematics: yaw rate = (q sin(roll) + r cos(roll)) / cos(pitch); needs no x gyro.
-        # An absent y gyro (yaw_only set-up, roll and pitch ~ 0) contributes nothing.
-        q, r = (0.0 if not math.isfinite(v) else float(v) for v in self._rate_rps[1:3])
-        roll = float(o["roll_rad"]) if math.isfinite(o["roll_rad"]) else 0.0
-        pitch = float(o["pitch_rad"]) if math.isfinite(o["pitch_rad"]) else 0.0
-        if math.isfinite(self._rate_rps[2]) and abs(pitch) < math.radians(85.0):
-            pay["yaw_rate_dps"] = round(math.degrees((q * math.sin(roll) + r * math.cos(roll)) / math.cos(pitch)), 4)
-        pay["gyro_bias_dps"] = [deg(b) for b in o["gyro_bias_rps"]]
-        return pay
+        return sample_from_output(o, self.source(int(o["t_ns"])),
+                                  self.switch.published_sigma(float(o["sigma_yaw_rad"])),
+                                  self._rate_rps, self.gps_minus_mono_ns)
 
     # -- time and hints
     def measurement_time_ns(self, epoch: GnssEpoch, t_rx_ns: int) -> int:
         """Host time of an epoch's measurement: lower envelope of read time minus tag, minus
-        the configured output latency."""
+        the configured output latency. Updates :attr:`gps_minus_mono_ns` (the same mapping)."""
         t_gps_ns = round((epoch.gps_week * SECONDS_PER_WEEK + epoch.tow_s) * 1e9)
         self._offsets.append(t_rx_ns - t_gps_ns)
-        return t_gps_ns + min(self._offsets) - round(self.p.gnss_latency_s * 1e9)
+        self.gps_minus_mono_ns = round(self.p.gnss_latency_s * 1e9) - min(self._offsets)
+        return t_gps_ns - self.gps_minus_mono_ns
 
     def hint_at(self, t_ns: int) -> AttitudeHint:
         """The inertial estimate at the last output at or before ``t_ns`` (from the history)."""
@@ -264,12 +255,10 @@ class Fusion:
         self.counters["ephemerides_restored_stale"] += stale
 
     def status(self) -> dict:
+        """Counters and states (plain values); the last fix event is :attr:`last_fix` and the
+        engine's integrity events ``link.engine.integrity_events`` (typed, for the service)."""
         out = {"counters": dict(self.counters), "mag_reference": self.mag_reference_set,
                "aiding": self.switch.status(), "attitude": self.att.counters()}
-        ev = self.last_fix
-        if ev is not None:
-            out["last_fix"] = {"state": ev.state, "t_gps_s": round(ev.t_gps_s, 3), "satellites": ev.n_sats,
-                               "integrity_ok": not ev.integrity, "reason": ev.reason}
         engine = getattr(self.link, "engine", None)
         if engine is not None:
             out["gnss"] = engine.status()

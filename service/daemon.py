@@ -24,7 +24,8 @@ from service.config import ConfigError, load
 from service.fixer import start_fixer
 from service.fixer import warm_up as fixer_warm_up
 from service.nmea import NmeaWriter
-from service.pipeline import Pipeline, attitude_json
+from service.payloads import fusion_status, to_json
+from service.pipeline import Pipeline
 from service.sdnotify import Notifier
 from service.state_store import StatePersistence, StateStore, sensor_fingerprint
 from service.status import LoopStats, build_status
@@ -147,7 +148,7 @@ class Daemon:
             try:
                 steps0 = p.steps
                 for payload in p.step():
-                    text = attitude_json(payload)
+                    text = to_json(payload)
                     pubs.attitude(text)
                     if nmea is not None:
                         nmea.publish(payload)
@@ -162,7 +163,7 @@ class Daemon:
                     status = build_status(now, start_ns, cfg.device_id, self.readers, p, stats, self.recorder)
                     status["state"] = self.persist.status()
                     if self.fixer is not None:
-                        status["fusion"] = {**p.estimator.status(), "fixer_thread": self.fixer.status()}
+                        status["fusion"] = fusion_status(p.estimator, self.fixer.status())
                     if nmea is not None:
                         status["nmea"] = nmea.status()
                     pubs.status(status)

@@ -10,7 +10,8 @@ thread beside the 265 Hz attitude loop.
   (:class:`RingLink`): GNSS frames with the inertial hint of their epoch go from the attitude
   loop to the fixer, ``core.gnss.fix_records.FixEvent`` results come back and are fused at their
   measurement time (the attitude filter re-runs its short history). The fixer publishes
-  every epoch's outcome on ``compass/<device_id>/fix`` (``FixEvent.payload``, docs/fusion.md).
+  every epoch's outcome on ``compass/<device_id>/fix`` (``service.payloads.fix_payload``,
+  docs/protocol.md).
   The search kernels are numba ``nogil``, so a search does not hold up the attitude loop.
 * :func:`warm_up` -- compile (or load from numba's cache) the ambiguity and attitude kernels and
   run the fixer once, before the service reports ready.
@@ -18,7 +19,6 @@ thread beside the 265 Hz attitude loop.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import threading
@@ -39,6 +39,7 @@ from core.gnss.fixer import GnssFixer
 from core.gnss.fusion_params import FusionParams
 from core.magcal import MagCalibration
 from core.ring import Ring
+from service.payloads import fix_payload, to_json
 from service.zenoh_io import key
 
 log = logging.getLogger("compass.fixer")
@@ -78,7 +79,8 @@ class RingLink:
 
 
 class FixerThread(threading.Thread):
-    """Runs the GNSS engine on the frames of a :class:`RingLink` and publishes each FixEvent."""
+    """Runs the GNSS engine on the frames of a :class:`RingLink` and publishes each FixEvent
+    (``publish(text)`` with its JSON fix payload)."""
 
     def __init__(self, link: RingLink, publish=None):
         super().__init__(name="gnss-fixer", daemon=True)
@@ -112,7 +114,7 @@ class FixerThread(threading.Thread):
                     link.from_fixer.push(ev)
                     if self.publish is not None:
                         try:
-                            self.publish(json.dumps(ev.payload(), separators=(",", ":")))
+                            self.publish(to_json(fix_payload(ev)))
                         except Exception:
                             c["errors"] += 1
                             log.exception("fixer: publishing failed")

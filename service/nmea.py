@@ -13,17 +13,19 @@ Sentences (``$`` + talker + type, fields, ``*hh`` = XOR of the characters betwee
   inertial filter coasting on gyro or magnetometer), ``S`` (simulator, when configured) or
   ``V`` (not valid: heading field empty).
 * ``$--ROT,x.x,A``: rate of turn in deg/min, negative when the bow turns to port, from the
-  payload's ``yaw_rate_dps``; ``$--ROT,,V`` when that is not finite; not sent when the payload
-  has no rate.
+  payload's ``yaw_rate_dps``; ``$--ROT,,V`` when that is not a finite number; not sent when the
+  payload has no rate (the field absent or null).
 * ``$PSAT,HPR,time,heading,pitch,roll,type``: Hemisphere GNSS proprietary heading/pitch/roll,
   type ``N`` (GNSS) or ``G`` (gyro); unknown fields empty. Not sent without a valid heading.
 
-Payload fields read (units in the names, as on zenoh): ``t_mono_ns``, ``yaw_deg``, ``source``,
-and if present ``yaw_rate_dps``, ``pitch_deg``, ``roll_deg``, ``utc_tod_s`` (UTC seconds of day).
+Payload fields read (the attitude payload as on zenoh, docs/protocol.md): ``t_mono_ns``,
+``yaw_deg``, ``source``, and if present and not null ``yaw_rate_dps``, ``pitch_deg``,
+``roll_deg`` and ``utc`` (ISO 8601 UTC; its time of day for PSAT,HPR).
 """
 
 from __future__ import annotations
 
+import datetime as _dt
 import logging
 import math
 import threading
@@ -48,7 +50,7 @@ HPR_TYPE = {"gnss_fixed": "N", "inertial_mag": "G", "inertial_gyro": "G"}
 
 # Largest field values, for the worst-case sentence lengths of the baudrate budget.
 _WORST = {"t_mono_ns": 0, "yaw_deg": 359.0, "source": "gnss_fixed", "yaw_rate_dps": -320.0,
-          "pitch_deg": -90.0, "roll_deg": -180.0, "utc_tod_s": 86399.99}
+          "pitch_deg": -90.0, "roll_deg": -180.0, "utc": "2024-12-31T23:59:59.999Z"}
 
 
 # ---- formatting (pure) ----------------------------------------------------------------------
@@ -77,6 +79,17 @@ def fmt_signed(x: float, decimals: int) -> str:
         return ""
     text = f"{x:.{decimals}f}"
     return text[1:] if text.startswith("-") and float(text) == 0.0 else text
+
+
+def utc_time_of_day_s(utc) -> float | None:
+    """Seconds of the UTC day of an ISO 8601 time (the payload's ``utc``); None if it is none."""
+    if not isinstance(utc, str):
+        return None
+    try:
+        t = _dt.datetime.fromisoformat(utc)
+    except ValueError:
+        return None
+    return t.hour * 3600.0 + t.minute * 60.0 + t.second + t.microsecond * 1e-6
 
 
 def fmt_utc(tod_s: float | None) -> str:
@@ -132,12 +145,12 @@ def encode(payload: dict, talker: str = "GP", sentences=("HDT", "THS"), decimals
         elif name == "HDT":
             out.append(hdt(talker, yaw, decimals))
         elif name == "ROT":
-            if "yaw_rate_dps" in payload:
-                rate = payload["yaw_rate_dps"]
+            rate = payload.get("yaw_rate_dps")
+            if rate is not None:
                 out.append(rot(talker, rate * 60.0 if _finite(rate) else math.nan, decimals))
         elif name == "PSAT,HPR":
             out.append(psat_hpr(yaw, payload.get("pitch_deg", math.nan), payload.get("roll_deg", math.nan),
-                                HPR_TYPE[payload["source"]], decimals, payload.get("utc_tod_s")))
+                                HPR_TYPE[payload["source"]], decimals, utc_time_of_day_s(payload.get("utc"))))
         else:
             raise ValueError(f"unknown sentence {name!r}")
     return out

@@ -4,7 +4,8 @@ Reader threads (live) or the recording (replay) feed each port's parser; every p
 goes to the port's sink: the IMU sink (:class:`ImuDecoder`) turns bridge frames into
 ``GYRO_DTYPE`` / ``ACC_DTYPE`` / ``MAG_DTYPE`` records in their rings, a GNSS sink pushes
 ``(t_rx_ns, frame)`` into that receiver's ring. :meth:`Pipeline.step` then runs the
-estimator once per gyro sample, in order, and returns the attitude payloads to publish.
+estimator once per gyro sample, in order, and returns the attitude payloads to publish (built
+from the estimator's ``AttitudeSample`` by ``service.payloads``).
 
 Determinism (why replay reproduces the live run): the loop's output depends only on the
 records, never on when the loop happened to wake up.
@@ -23,19 +24,19 @@ from __future__ import annotations
 
 import functools
 import math
-import json
 import threading
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol
 
-from core.attitude import AttitudeEstimator
+from core.attitude import AttitudeEstimator, AttitudeSample
 from core.frames import ACC_DTYPE, GYRO_DTYPE, MAG_DTYPE
 from core.ring import Ring
 from drivers.gnss import receiver_driver
 from drivers.imu.bridge import BridgeParser
 from drivers.imu.can_bridge import CanBridgeParser
 from drivers.imu.decoder import ImuDecoder
+from service.payloads import attitude_payload
 
 GNSS_HOLDOFF_NS = 100_000_000      # 0.1 s: GNSS frames wait this long for the gyro stream
 
@@ -68,8 +69,9 @@ class Estimator(Protocol):
       than the next gyro sample;
     * ``on_gnss(frame, t_rx_ns)`` for each GNSS frame (``GnssEpoch``, ``KeplerEphemeris`` ...), once
       the gyro samples have passed its receive time by ``GNSS_HOLDOFF_NS``;
-    * ``output()`` returns the JSON-ready payload fields (units in the names, at least
-      ``yaw_deg`` and ``source``), or None while there is nothing to publish.
+    * ``output()`` returns the newest estimate as a ``core.attitude.AttitudeSample`` (SI units,
+      radians), or None while there is nothing to publish; the loop builds the payload from it
+      (``service.payloads.attitude_payload``).
 
     An estimator reads no clock: every time comes from the records. The two in the daemon:
     ``core.attitude.AttitudeEstimator`` (inertial filter alone) and ``core.fusion.Fusion``
@@ -80,7 +82,7 @@ class Estimator(Protocol):
     def on_accel(self, rec) -> None: ...
     def on_mag(self, rec) -> None: ...
     def on_gnss(self, frame: Any, t_rx_ns: int) -> None: ...
-    def output(self) -> dict | None: ...
+    def output(self) -> AttitudeSample | None: ...
 
 
 def make_estimator(cfg):
@@ -113,6 +115,7 @@ class Pipeline:
         self.last_t_ns: int | None = None
         self.batch_first_t_ns: int | None = None
         self.counters = {"steps": 0, "late_gnss": 0}
+        self.gps_minus_mono_ns: int | None = None    # the newest sample's GPS time mapping
         self.ports: dict[str, PortSpec] = {}
         self.imu = None
         if cfg.imu is not None:
@@ -171,9 +174,10 @@ class Pipeline:
             self.steps += 1
             self.last_t_ns = t_ns
             if self.steps % self.decimation == 0:
-                payload = est.output()
-                if payload is not None:
-                    out.append({"t_mono_ns": t_ns, **payload, "seq": self.steps})
+                sample = est.output()
+                if sample is not None:
+                    self.gps_minus_mono_ns = sample.gps_minus_mono_ns
+                    out.append(attitude_payload(t_ns, sample, self.steps))
         self.counters["steps"] = self.steps
         return out
 
@@ -184,7 +188,3 @@ class Pipeline:
             lost += self.imu.missing_samples
         return lost
 
-
-def attitude_json(payload: dict) -> str:
-    """The one serialisation of an attitude payload (zenoh, ``replay --json``)."""
-    return json.dumps(payload, separators=(",", ":"))

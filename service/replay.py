@@ -14,7 +14,7 @@ import sys
 
 from drivers.recording import RecordingError, RecordingReader
 from service.config import ConfigError
-from service.pipeline import attitude_json
+from service.payloads import to_json
 
 
 def add_arguments(p):
@@ -60,7 +60,7 @@ def main(args) -> int:
     out = sys.stdout
 
     def emit(payload):
-        text = attitude_json(payload)
+        text = to_json(payload)
         if pubs is not None:
             pubs.attitude(text)
         if args.json:

@@ -1,22 +1,11 @@
-"""The daemon's 1 Hz health report (``compass/<device_id>/status``).
-
-Payload (JSON)::
-
-    t_mono_ns, uptime_s, device_id
-    ports.<name>: state (connecting | open | backoff | stopped), url, last_error,
-                  bytes, frames, crc_errors, resyncs (+ the parser's own rejection counters),
-                  lost_samples, opens, open_failures, disconnects, reads, sink_errors ...
-    ports.imu.decoder: the IMU decoder's status (drivers.imu.ImuDecoder.status(): records per
-                  sensor, repeats, alarms, gaps, missing, saturations, overflows, ignored,
-                  rejected and rejected_* by reason, alarm, alarms_active, clock fit)
-    alarms: active device alarms, e.g. ["imu.gyro_z:EA"] (empty when none)
-    loop: rate_hz (gyro steps per second over the last period), worst_lag_ms (largest time
-          from a sample's host time to its output, over the last period), worst_lag_ms_total,
-          steps, late_gnss, ring_lost
-    recorder: records, bytes, files, deleted_files (absent when recording is off)
+"""The daemon's health report (``compass/<device_id>/status``, every ``output.status_period_s``):
+the loop's rate and lag (:class:`LoopStats`) and the payload's common part (:func:`build_status`).
+Every field: docs/protocol.md; the daemon adds ``state``, ``fusion`` and ``nmea``.
 """
 
 from __future__ import annotations
+
+from service.payloads import status_header
 
 
 class LoopStats:
@@ -57,7 +46,7 @@ def build_status(now_ns: int, start_ns: int, device_id: str, readers: dict, pipe
         elif name.startswith("gnss_"):
             st["lost_samples"] = pipeline.gnss[name[5:]].lost
         ports[name] = st
-    out = {"t_mono_ns": now_ns, "uptime_s": round((now_ns - start_ns) * 1e-9, 3),
+    out = {**status_header(now_ns, pipeline.gps_minus_mono_ns), "uptime_s": round((now_ns - start_ns) * 1e-9, 3),
            "device_id": device_id, "ports": ports,
            "alarms": [] if imu is None else
            [f"imu.{k}:{r}" for k, v in imu["alarms_active"].items() for r in v],

@@ -4,10 +4,7 @@ The session is configured explicitly, never from zenoh's defaults (which listen 
 interfaces and scout by multicast): peer or client mode from the configuration, multicast
 scouting and gossip off, listen and connect only on the configured endpoints
 (``tcp/127.0.0.1:<port>`` by default; ``service.config`` refuses others unless
-``allow_non_loopback``). Payloads are JSON with units in the field names.
-
-Keys: ``compass/<device_id>/attitude`` (every ``output.attitude_decimation``-th loop step) and
-``compass/<device_id>/status`` (every ``output.status_period_s``).
+``allow_non_loopback``). Keys and payloads (``service.payloads``): docs/protocol.md.
 """
 
 from __future__ import annotations
@@ -17,6 +14,7 @@ import json
 import zenoh
 
 from service.config import ZenohConfig
+from service.payloads import to_json
 
 
 def key(device_id: str, stream: str) -> str:
@@ -55,7 +53,7 @@ class Publishers:
         self._attitude.put(payload_json)
 
     def status(self, payload: dict) -> None:
-        self._status.put(json.dumps(payload, separators=(",", ":")))
+        self._status.put(to_json(payload))
 
     def close(self) -> None:
         self._attitude.undeclare()

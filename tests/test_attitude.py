@@ -577,9 +577,10 @@ def test_estimator_protocol_on_ring_records():
         est.on_gyro(gyro[k])
     out = est.output()
     # no reference field: the gyro alone, from the configured initial heading
-    assert out["source"] == "inertial_gyro" and "pitch_deg" not in out and "roll_deg" not in out
+    assert out.source == "inertial_gyro" and math.isnan(out.pitch_rad) and math.isnan(out.roll_rad)
+    assert math.isnan(out.yaw_rate_rps) and out.gps_minus_mono_ns is None
     turned = math.degrees(sim.yaw[-1] - sim.yaw[0])
-    assert abs((out["yaw_deg"] - 30.0 - turned + 180) % 360 - 180) < 1.5    # 4 mrad/s bias, 5 s
+    assert abs((math.degrees(out.yaw_rad) - 30.0 - turned + 180) % 360 - 180) < 1.5    # 4 mrad/s bias, 5 s
     assert est.status()["mag_no_reference"] > 0
     # with a reference field the magnetometer aids and the source says so
     est.filter.set_mag_reference(FIELD_NED_UT)
@@ -588,7 +589,7 @@ def test_estimator_protocol_on_ring_records():
             est.on_mag(mag[k])
         est.on_gyro(np.array([(sim.t_ns[k] + sim.t_ns[-1] + 10**7, 0, gyro[k]["rate_rps"], (0, 0, 0), 0)],
                              GYRO_DTYPE)[0])
-    assert est.output()["source"] == "inertial_mag"
+    assert est.output().source == "inertial_mag"
 
 
 def test_the_compiled_loop_does_not_allocate():

@@ -120,8 +120,8 @@ def test_daemon_fixes_from_polled_ephemerides(tmp_path, free_port, write_config,
     # or the next has orbits for >= 5 satellites (the broadcast subframes would take 18-30
     # epochs), and the fix follows within 3 epochs of the first paired epoch
     with_dd = [f for f in fixes if f["satellites"] >= 5]
-    assert with_dd and with_dd[0]["t_gps_s"] - fixes[0]["t_gps_s"] <= 1.5, [f["reason"] for f in fixes[:3]]
-    assert fixed[0]["t_gps_s"] - fixes[0]["t_gps_s"] <= 3.0
+    assert with_dd and with_dd[0]["gps_tow_s"] - fixes[0]["gps_tow_s"] <= 1.5, [f["reason"] for f in fixes[:3]]
+    assert fixed[0]["gps_tow_s"] - fixes[0]["gps_tow_s"] <= 3.0
     st = got["status"][-1]
     for port in ("gnss_a", "gnss_b"):
         c = st["ports"][port]

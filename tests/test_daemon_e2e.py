@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from procs import Subscription, sigterm, wait_ready
+from protocol_schema import assert_documented
 
 SCENARIO = """
 source = "yaw_profile"
@@ -143,3 +144,8 @@ def test_sim_daemon_zenoh_truth_and_replay(tmp_path, free_port, write_config, co
     assert outs[0] == outs[1]
     by_seq = {json.loads(l)["seq"]: l for l in outs[0]}
     assert all(by_seq[json.loads(a)["seq"]] == a for a in attitude)
+
+    # ---- every message as docs/protocol.md describes it (no GNSS: no GPS time) -----------------
+    sts = [json.loads(s) for s in status]
+    assert assert_documented("attitude", att) == len(att) and assert_documented("status", sts) == len(sts)
+    assert all(a["gps_week"] is None and a["roll_deg"] is None and a["yaw_rate_dps"] is None for a in att)

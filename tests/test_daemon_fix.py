@@ -5,8 +5,10 @@ run` as separate processes, a zenoh subscriber here on `compass/test/fix` and `.
 Checked by content, not by wall-clock time: the first fix comes within the first epochs of the
 search (``search_s``), every fixed epoch's baseline is within a quarter wavelength of the truth,
 heading published as ``gnss_fixed`` follows the truth within 3 deg, nothing is labelled
-``gnss_fixed`` before the first fixed epoch, and the status carries the fusion's counters. The
-wall-clock time to the first fixed heading is printed (docs/fusion.md).
+``gnss_fixed`` before the first fixed epoch, and the status carries the fusion's counters. Every
+attitude, fix and status message received has exactly the fields docs/protocol.md lists, with its
+types, and the GPS time of the attitude samples agrees with the simulator's. The wall-clock time
+to the first fixed heading is printed (docs/fusion.md).
 
 The daemon's fixer thread itself (service.fixer.FixerThread, in this thread): a failing frame and
 a failing publisher are counted, never kill the loop, and the following events still arrive
@@ -20,6 +22,8 @@ import time
 import numpy as np
 
 from procs import Subscription, sigterm, ubx_receivers, wait_ready, write_scenario
+from protocol_schema import assert_documented
+from core.gnss.fix_records import FixEvent
 from service.fixer import FixerThread, RingLink
 
 SCENARIO = """\
@@ -97,7 +101,7 @@ def test_daemon_publishes_fixed_gnss_heading(tmp_path, free_port, write_config, 
     truth = [json.loads(line) for line in (tmp_path / "truth.jsonl").read_text().splitlines()]
     epochs = {round(r["tow_s"]): r for r in truth if r["type"] == "epoch"}
     for f in fixed:
-        r = epochs[round(f["t_gps_s"])]
+        r = epochs[round(f["gps_tow_s"])]
         assert np.linalg.norm(np.array(f["baseline_enu_m"]) - np.array(r["baseline_enu_m"])) < 0.25 * 0.19
         assert f["integrity_ok"] and f["yaw_deg"] is not None and f["sigma_yaw_deg"] < 5.0
         assert f["candidates_visited"] >= 0 and f["satellites"] >= 5
@@ -116,16 +120,32 @@ def test_daemon_publishes_fixed_gnss_heading(tmp_path, free_port, write_config, 
     st = got["status"][-1]["fusion"]
     assert st["gnss"]["fixer"]["accepted"] >= 1 and st["fixer_thread"]["errors"] == 0
 
+    # every message as docs/protocol.md describes it; GPS time beside t_mono_ns once mapped
+    counts = {kind: assert_documented(kind, got[kind]) for kind in ("attitude", "fix", "status")}
+    print(f"messages matching docs/protocol.md: {counts}")
+    assert all(f["gps_week"] == r["week"] and f["utc"] for f in fixed for r in [epochs[round(f["gps_tow_s"])]])
+    timed = [a for a in att if a["gps_tow_s"] is not None]
+    k_fixed = next(k for k, a in enumerate(att) if a["source"] == "gnss_fixed")
+    assert all(a["gps_tow_s"] is not None for a in att[k_fixed:])          # mapped by the first fix
+    assert got["status"][-1]["gps_tow_s"] is not None
+    # the GPS time of t_mono_ns against the simulator's (its epochs' host and GPS times): the
+    # mapping is the lower envelope of the receive delays, so it is never ahead of the truth by
+    # more than the latency model's error, and once a few epochs have been seen it is within a
+    # few ms (the first epochs read after the port opened can have waited in its buffer)
+    ep = sorted((r for r in truth if r["type"] == "epoch"), key=lambda r: r["t_mono_ns"])
+    te = np.array([r["t_mono_ns"] for r in ep])
+    gps_err = []
+    for a in timed:
+        r = ep[max(0, int(np.searchsorted(te, a["t_mono_ns"], side="right")) - 1)]
+        assert a["gps_week"] == r["week"]
+        gps_err.append(a["gps_tow_s"] - (r["tow_s"] + (a["t_mono_ns"] - r["t_mono_ns"]) * 1e-9))
+    settled = [e for a, e in zip(timed, gps_err) if a["t_mono_ns"] > timed[0]["t_mono_ns"] + 5e9]
+    print(f"attitude GPS time - the simulator's over {len(timed)} samples: first {gps_err[0] * 1e3:.1f} ms, "
+          f"after 5 s within {min(settled) * 1e3:.2f} .. {max(settled) * 1e3:.2f} ms")
+    assert max(gps_err) < 0.005 and len(settled) > 265 and max(map(abs, settled)) < 0.02
+
 
 # ---- the fixer thread ------------------------------------------------------------------------------
-
-class _Ev:
-    def __init__(self, k):
-        self.k = k
-
-    def payload(self):
-        return {"k": self.k}
-
 
 class _Engine:
     stop = None
@@ -135,7 +155,7 @@ class _Engine:
             raise ZeroDivisionError("broken frame")
         if frame == 3:
             self.stop()          # the loop ends after this pass
-        return [_Ev(frame)]
+        return [FixEvent(frame, 2300, 100.0 + frame)]
 
 
 def test_fixer_thread_survives_a_failing_frame_and_publisher():
@@ -144,16 +164,16 @@ def test_fixer_thread_survives_a_failing_frame_and_publisher():
     published = []
 
     def publish(text):
-        if '"k":2' in text:
+        if json.loads(text)["t_mono_ns"] == 2:
             raise OSError("zenoh gone")
-        published.append(text)
+        published.append(json.loads(text))
 
     for f in (1, "bad", 2, 3):
         link.submit(f, 0, None)
     th = FixerThread(link, publish)
     engine.stop = th.stop
     th.run()                     # in this thread, deterministic: one pass over the queued frames
-    assert [e.k for e in link.poll()] == [1, 2, 3]
-    assert published == ['{"k":1}', '{"k":3}']
+    assert [e.t_ns for e in link.poll()] == [1, 2, 3]
+    assert [(p["t_mono_ns"], p["gps_tow_s"]) for p in published] == [(1, 101.0), (3, 103.0)]
     st = th.status()
     assert st["frames"] == 4 and st["epochs"] == 3 and st["errors"] == 2 and st["lost"] == 0

@@ -16,6 +16,7 @@ from core.gnss.fusion_params import FusionParams
 from core.magcal import MagCalibration
 from service.config import from_dict
 from service.fixer import build_fusion
+from service.payloads import attitude_payload, fix_payload
 from service.pipeline import Pipeline
 from service.replay import replay
 from sim.scenario import load_scenario
@@ -69,7 +70,7 @@ def test_fusion_on_the_simulated_tripod_turned_by_hand():
         n_true = {int(q): n for q, n in tr["dd_cycles"].items()} | {tr["ref_prn"]: 0}
         assert e.candidate == tuple(n_true[q] - n_true[e.ref_prn] for q in e.prns)
         assert np.linalg.norm(np.array(e.baseline_enu_m) - np.array(tr["baseline_enu_m"])) < 0.25 * 0.19
-    pay = fixed[-1].payload()
+    pay = fix_payload(fixed[-1])
     json.dumps(pay)
     for k in ("satellites", "state", "ratio", "candidates_visited", "baseline_length_m", "yaw_deg", "sigma_yaw_deg",
               "pitch_deg", "sigma_pitch_deg", "integrity", "search_s"):
@@ -99,10 +100,11 @@ def test_output_yaw_rate_and_gyro_bias_follow_the_gyro():
     for k in range(600):
         rec["t_ns"] = 1_000_000_000 + k * 3_773_585
         fus.on_gyro(rec)
-    out = fus.output()
+    out = attitude_payload(0, fus.output(), 1)
     bias_z = out["gyro_bias_dps"][2]
     assert out["gyro_bias_dps"][0] is None and out["gyro_bias_dps"][1] is None
     assert abs(out["yaw_rate_dps"] - (12.0 - bias_z)) < 1e-3
+    assert out["pitch_deg"] is None and out["roll_deg"] is None       # yaw_only: absent axes null
 
 
 # ---- GNSS yaw aiding and the published yaw (fix events handed in) ---------------------------------
@@ -168,7 +170,7 @@ def test_gnss_yaw_refused_by_the_filter_gate_is_not_labelled_gnss_fixed():
     _run(fus, k, k + 1)
     k += 1
     assert fus.counters["gnss_refused"] == 1
-    yaw_pub = fus.output()["yaw_deg"]
+    yaw_pub = math.degrees(fus.output().yaw_rad)
     assert abs(yaw_pub - 40.0) < 1.0                              # the filter did not take it
     assert fus.source(T0 + k * DT) != GNSS_FIXED
 
@@ -192,6 +194,6 @@ def test_published_yaw_is_below_360_after_rounding():
     fus, link = _fusion()
     fus.att.set_attitude(2 * math.pi - 1e-7, yaw_sigma_rad=1 * D)
     _run(fus, 0, 1)
-    assert 0.0 <= fus.output()["yaw_deg"] < 360.0
+    assert attitude_payload(T0, fus.output(), 1)["yaw_deg"] == 0.0
     ev = _fixed(T0, 2 * math.pi - 1e-7)
-    assert 0.0 <= ev.payload()["yaw_deg"] < 360.0
+    assert fix_payload(ev)["yaw_deg"] == 0.0

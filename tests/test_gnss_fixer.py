@@ -18,6 +18,7 @@ from core.gnss.search_windows import search_windows
 from core.params import ParamError
 from gnss_synth import make_dd, true_dd_amb
 from service.config import ConfigError, from_dict
+from service.payloads import fix_payload
 
 D = math.pi / 180.0
 PRNS = (3, 7, 11, 16, 24, 29)
@@ -86,7 +87,7 @@ def test_first_epoch_fix_with_all_constraints():
         assert abs(ev.yaw_rad - YAW) < 2 * D and ev.length_m == pytest.approx(L, abs=0.01)
         assert ev.search_s == 0.0 and ev.fixed_s == 0.0
         assert f.ff.ambiguities_cyc.size == 0                       # float ambiguities removed
-        json.dumps(ev.payload())
+        json.dumps(fix_payload(ev))
 
 
 @pytest.mark.parametrize("k", [6, 8])

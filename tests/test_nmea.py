@@ -109,6 +109,8 @@ def test_rot_sign_units_and_invalid():
     assert nmea.encode({**p, "yaw_rate_dps": math.nan}, "HE", ["ROT"]) == [nmea.sentence("HEROT,,V")]
     del p["yaw_rate_dps"]
     assert nmea.encode(p, "HE", ["ROT", "HDT"]) == [nmea.hdt("HE", 10.0)]         # no rate: no ROT
+    p["yaw_rate_dps"] = None                                                      # null on zenoh: none
+    assert nmea.encode(p, "HE", ["ROT", "HDT"]) == [nmea.hdt("HE", 10.0)]
 
 
 @pytest.mark.parametrize("source, simulated, mode", [
@@ -139,8 +141,12 @@ def test_no_valid_heading_no_hdt_no_hpr_and_never_nan(yaw):
 def test_psat_hpr_type_and_missing_angles():
     p = {"t_mono_ns": 0, "yaw_deg": 89.58, "source": "gnss_fixed", "pitch_deg": 3.35}
     assert nmea.encode(p, "GP", ["PSAT,HPR"]) == [nmea.sentence("PSAT,HPR,,89.58,3.35,,N")]
-    p.update(source="inertial_mag", pitch_deg=math.nan, roll_deg=-1.234, utc_tod_s=43200.0)
+    p.update(source="inertial_mag", pitch_deg=math.nan, roll_deg=-1.234, utc="2024-06-24T12:00:00.000Z")
     assert nmea.encode(p, "GP", ["PSAT,HPR"]) == [nmea.sentence("PSAT,HPR,120000.00,89.58,,-1.23,G")]
+    p.update(pitch_deg=None, roll_deg=None, utc="2024-06-24T23:54:10.504Z")       # nulls as on zenoh
+    assert nmea.encode(p, "GP", ["PSAT,HPR"]) == [nmea.sentence("PSAT,HPR,235410.50,89.58,,,G")]
+    p.update(utc=None)
+    assert nmea.encode(p, "GP", ["PSAT,HPR"]) == [nmea.sentence("PSAT,HPR,,89.58,,,G")]
 
 
 @pytest.mark.parametrize("body", ["GPHDT,1*2,T", "GP$HDT", "GPTXT,a\r\n", "P" + "X" * 76])
@@ -155,12 +161,13 @@ anything = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.none(),
 
 
 @settings(max_examples=300, deadline=None)
-@given(yaw=anything, rate=anything, pitch=anything, roll=anything, tod=anything,
+@given(yaw=anything, rate=anything, pitch=anything, roll=anything,
+       utc=st.one_of(anything, st.datetimes().map(lambda d: d.isoformat() + "Z")),
        source=st.sampled_from(["gnss_fixed", "gnss_float", "inertial_mag", "inertial_gyro", "x"]),
        decimals=st.integers(0, 4), simulated=st.booleans())
-def test_fuzz_every_sentence_valid_or_rejected(yaw, rate, pitch, roll, tod, source, decimals, simulated):
+def test_fuzz_every_sentence_valid_or_rejected(yaw, rate, pitch, roll, utc, source, decimals, simulated):
     p = {"t_mono_ns": 0, "yaw_deg": yaw, "source": source, "yaw_rate_dps": rate,
-         "pitch_deg": pitch, "roll_deg": roll, "utc_tod_s": tod}
+         "pitch_deg": pitch, "roll_deg": roll, "utc": utc}
     try:
         out = nmea.encode(p, "HE", nmea.SENTENCES, decimals, simulated)
     except ValueError:          # a field too long for 82 characters (absurd pitch, roll or rate)

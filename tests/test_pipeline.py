@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import drivers.gnss
-from core.attitude import AttitudeEstimator
+from core.attitude import AttitudeEstimator, AttitudeSample
 from core.frames import GYRO_DTYPE
 from drivers.imu.bridge import BridgeParser
 from drivers.recording import RecordingReader
@@ -36,9 +36,9 @@ def test_gyro_only_estimator_matches_exact_integral_of_profile():
         rec["t_ns"] = round(t * 1e9)
         rec["rate_rps"] = (math.nan, math.nan, math.radians(r))
         est.on_gyro(rec)
-        errors.append((est.output()["yaw_deg"] - yaw + 180) % 360 - 180)
+        errors.append((math.degrees(est.output().yaw_rad) - yaw + 180) % 360 - 180)
     assert prof.at(4.49)[0] == pytest.approx(10 + 60 - 12 * 1.49)
-    assert est.output()["source"] == "inertial_gyro"
+    assert est.output().source == "inertial_gyro"
     step_deg = 1.0 / rate_hz                              # one sample interval of 1 deg/s
     assert max(map(abs, errors)) == pytest.approx(30 * step_deg, abs=2e-4)
     assert errors[-1] == pytest.approx(-12 * step_deg, abs=2e-4)      # (30 - 42) intervals
@@ -61,7 +61,8 @@ class Spy:
         self.calls.append(("gnss", t_rx_ns))
 
     def output(self):
-        return {"yaw_deg": 0.0, "source": "spy"}
+        nan = math.nan
+        return AttitudeSample(0, 0.0, nan, nan, nan, nan, nan, "spy")
 
 
 def test_loop_orders_aux_before_later_gyro_and_holds_gnss_back(monkeypatch):

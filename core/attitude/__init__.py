@@ -24,6 +24,7 @@ The package, in the manner of PX4 EKF2's ``aid_sources/``:
 * ``record``: the output record :data:`ATTITUDE_DTYPE`, the ``AID_*`` and ``FUSE_*`` bits.
 * ``kernels``: the compiled entry points (and why they are the only ones numba caches).
 * ``filter``: :class:`AttitudeFilter`, one object per IMU.
+* ``sample``: :class:`AttitudeSample`, what an estimator hands the service per step.
 * ``estimator``: :class:`AttitudeEstimator`, the attitude loop's estimator without GNSS.
 
 Units: radians, rad/s, m/s^2, microtesla, ns on the host monotonic clock (the samples' own
@@ -41,10 +42,11 @@ from core.attitude.record import (AID_ACC, AID_ACC_DEWEIGHTED, AID_ACC_REJECTED,
                                   AID_ZARU, ATTITUDE_DTYPE, FUSE_FUTURE, FUSE_NOT_READY,
                                   FUSE_NOT_USED, FUSE_PITCH, FUSE_REJECTED, FUSE_RESET,
                                   FUSE_TOO_OLD, FUSE_YAW)
+from core.attitude.sample import AttitudeSample, sample_from_output
 
 __all__ = [
     "AttitudeEstimator", "AttitudeFilter", "AttitudeParams", "GyroYawParams", "SETUPS", "COUNTERS",
-    "ATTITUDE_DTYPE",
+    "ATTITUDE_DTYPE", "AttitudeSample", "sample_from_output",
     "AID_ACC", "AID_MAG", "AID_GNSS_YAW", "AID_GNSS_PITCH", "AID_MAG_YAW", "AID_ZARU",
     "AID_ACC_REJECTED", "AID_MAG_REJECTED", "AID_ACC_DEWEIGHTED", "AID_STATIC", "AID_GAP",
     "AID_TILT_ALIGNED", "AID_YAW_ALIGNED",

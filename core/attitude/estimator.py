@@ -1,22 +1,20 @@
-"""The attitude loop's estimator with the inertial filter alone, and its JSON payload.
+"""The attitude loop's estimator with the inertial filter alone.
 
 :class:`AttitudeEstimator` is what ``service.pipeline`` drives (its ``Estimator`` protocol) when
-no GNSS compass is wired; ``core.fusion.Fusion`` replaces it when both receivers are. The
-payload (degrees, rounded) is built in :meth:`AttitudeEstimator.output`, the one place in the
-attitude package that builds one.
+no GNSS compass is wired; ``core.fusion.Fusion`` replaces it when both receivers are. Its output
+is a :class:`core.attitude.sample.AttitudeSample` (radians); the service builds the payload.
 """
 
 from __future__ import annotations
 
-import math
-
 from core.attitude.filter import AttitudeFilter
 from core.attitude.params import AttitudeParams
+from core.attitude.sample import AttitudeSample, sample_from_output
 
 
 class AttitudeEstimator:
     """The attitude loop's estimator (``service.pipeline.Estimator``) with the inertial filter
-    alone: gyro, accelerometer and magnetometer records in, attitude payloads out.
+    alone: gyro, accelerometer and magnetometer records in, attitude samples out.
 
     GNSS frames are not handled here (``core.fusion.Fusion`` wraps the same filter with the GNSS
     compass and replaces this object when GNSS is wired). Accelerometer and magnetometer records
@@ -56,23 +54,12 @@ class AttitudeEstimator:
             return "inertial_mag"
         return "inertial_gyro"
 
-    def output(self) -> dict | None:
+    def output(self) -> AttitudeSample | None:
+        """The newest estimate (no yaw rate: this estimator gives none), None before the first."""
         o = self._out
         if o is None:
             return None
-
-        def deg(x):
-            return round(math.degrees(float(x)), 4) if math.isfinite(x) else None
-
-        pay = {"yaw_deg": round(math.degrees(float(o["yaw_rad"])) % 360.0, 4),
-               "sigma_yaw_deg": deg(o["sigma_yaw_rad"]), "source": self.source()}
-        if math.isfinite(o["pitch_rad"]):
-            pay["pitch_deg"] = deg(o["pitch_rad"])
-            pay["sigma_pitch_deg"] = deg(o["sigma_pitch_rad"])
-        if math.isfinite(o["roll_rad"]):
-            pay["roll_deg"] = deg(o["roll_rad"])
-            pay["sigma_roll_deg"] = deg(o["sigma_roll_rad"])
-        return pay
+        return sample_from_output(o, self.source(), o["sigma_yaw_rad"])
 
     def status(self) -> dict:
         return {"setup": self.filter.setup, **self.filter.counters()}

@@ -12,7 +12,7 @@ from core.constants import SECONDS_PER_WEEK
 from core.frames import GnssEpoch, KeplerEphemeris, KlobucharIono
 from core.geodesy import ecef_to_geodetic
 from core.gnss.dd import DdBuilder, DdParams
-from core.gnss.fix_records import AttitudeHint, FixEvent
+from core.gnss.fix_records import AttitudeHint, FixEvent, IntegrityEvent
 from core.gnss.fixer import GnssFixer
 from core.gnss.float_filter import FloatFilterParams
 from core.gnss.fusion_params import FusionParams
@@ -86,7 +86,7 @@ class GnssEngine:
         self.front = GnssFrontEnd(dd_params)
         self.fixer = GnssFixer(params, float_params)
         self.last_event: FixEvent | None = None
-        self.integrity_events: deque = deque(maxlen=8)      # (t_gps_s, flag, reason)
+        self.integrity_events: deque[IntegrityEvent] = deque(maxlen=8)     # the newest
         self.counters = {"epochs": 0, "fixed_epochs": 0, "float_epochs": 0, "no_solution": 0}
 
     def on_frame(self, frame, t_rx_ns: int = 0, hint: AttitudeHint | None = None) -> list[FixEvent]:
@@ -102,16 +102,16 @@ class GnssEngine:
                 ev.position = (dd.lat_rad, dd.lon_rad, float(ecef_to_geodetic(dd.master_ecef_m)[2]))
                 self.counters["fixed_epochs" if ev.fixed else "float_epochs"] += 1
                 for flag, why in ev.integrity:
-                    self.integrity_events.append((round(ev.t_gps_s, 3), flag, why))
+                    self.integrity_events.append(IntegrityEvent(ev.week, ev.t_gps_s, flag, why))
             self.last_event = ev
             out.append(ev)
         return out
 
     def status(self) -> dict:
+        """Counters and the last epoch's state (the integrity events are :attr:`integrity_events`)."""
         ev = self.last_event
         return {"state": ev.state if ev is not None else "none",
                 "satellites": ev.n_sats if ev is not None else 0,
                 "epochs": dict(self.counters), "front_end": dict(self.front.counters),
                 "dd_rejected": dict(self.front.builder.rejected),
-                "fixer": dict(self.fixer.counts),
-                "integrity_events": [{"t_gps_s": t, "flag": f, "reason": r} for t, f, r in list(self.integrity_events)]}
+                "fixer": dict(self.fixer.counts)}

@@ -1,13 +1,15 @@
 """The records the GNSS fixer exchanges with the attitude side: :class:`AttitudeHint` in (the
 inertial estimate at an epoch's measurement instant: the centre of the search windows and the
-reference of the attitude gate), :class:`FixEvent` out (the outcome of one epoch)."""
+reference of the attitude gate), :class:`FixEvent` out (the outcome of one epoch), and
+:class:`IntegrityEvent` (one failed check, kept by the engine for the status). SI units and
+radians; the service builds the JSON payloads from them (``service.payloads``)."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
 
-__all__ = ["AttitudeHint", "FixEvent"]
+__all__ = ["AttitudeHint", "FixEvent", "IntegrityEvent"]
 
 
 @dataclass(frozen=True)
@@ -24,7 +26,7 @@ class AttitudeHint:
 
 @dataclass
 class FixEvent:
-    """The outcome of one GNSS epoch (the ``compass/<id>/fix`` payload, :meth:`payload`)."""
+    """The outcome of one GNSS epoch (published as ``compass/<id>/fix``, docs/protocol.md)."""
 
     t_ns: int                                # measurement time on the host clock (-1: unknown)
     week: int
@@ -34,7 +36,7 @@ class FixEvent:
     n_sats: int = 0
     ref_prn: int | None = None
     constraints: str = ""                    # the windows active in this epoch's search
-    windows: dict = field(default_factory=dict)
+    windows: dict = field(default_factory=dict)      # their centres and half-widths (m, rad)
     ratio: float = math.nan                  # s_2 / s_1 of the search
     sqnorm: float = math.nan                 # s_1 (squared norm of the best candidate)
     nodes: int = 0                           # candidates visited (search tree nodes)
@@ -62,26 +64,12 @@ class FixEvent:
     def fixed(self) -> bool:
         return self.state == "fixed"
 
-    def payload(self) -> dict:
-        """JSON-ready dict, units in the names, angles in degrees, None for unknown values."""
-        def f(x, nd=6):
-            return None if x is None or not math.isfinite(x) else round(float(x), nd)
 
-        yaw = f(math.degrees(self.yaw_rad) if math.isfinite(self.yaw_rad) else math.nan, 4)
-        yaw = None if yaw is None else yaw % 360.0          # after rounding: 359.99999 -> 0.0, not 360.0
-        return {
-            "t_mono_ns": self.t_ns, "week": self.week, "t_gps_s": f(self.t_gps_s, 4),
-            "state": self.state, "accepted": self.accepted, "satellites": self.n_sats,
-            "ref_prn": self.ref_prn, "prns": list(self.prns), "constraints": self.constraints,
-            "windows": self.windows, "ratio": f(self.ratio, 3), "sqnorm": f(self.sqnorm, 3),
-            "candidates_visited": self.nodes, "search_status": self.search_status,
-            "baseline_enu_m": [f(x) for x in self.baseline_enu_m], "baseline_length_m": f(self.length_m),
-            "sigma_baseline_length_m": f(self.sigma_length_m),
-            "yaw_deg": yaw, "sigma_yaw_deg": f(math.degrees(self.sigma_yaw_rad), 4),
-            "pitch_deg": f(math.degrees(self.pitch_rad), 4), "sigma_pitch_deg": f(math.degrees(self.sigma_pitch_rad), 4),
-            "fixed_dd": self.n_fixed, "residual_chi2": f(self.chi2, 3),
-            "refixed_prns": list(self.refixed), "dropped_prns": list(self.dropped),
-            "integrity_ok": not self.integrity,
-            "integrity": [{"flag": k, "reason": r} for k, r in self.integrity],
-            "reason": self.reason, "search_s": f(self.search_s, 3), "fixed_s": f(self.fixed_s, 3),
-        }
+@dataclass(frozen=True)
+class IntegrityEvent:
+    """One failed integrity check of an epoch (``FixEvent.integrity``), with the epoch's time."""
+
+    week: int
+    t_gps_s: float
+    flag: str                                # length | yaw_gate | pitch_gate | residuals | continuity
+    reason: str

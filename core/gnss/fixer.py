@@ -168,7 +168,7 @@ class GnssFixer:
             ev.reason = f"{dd.n + 1} satellites (need {p.min_dd + 1})"
             return ev
         win = search_windows(p, self.constraints, hint)
-        ev.constraints, ev.windows = win.label, win.info
+        ev.constraints, ev.windows = win.label, dict(win.kwargs)
         try:
             sel = select_primary(dd.h_cyc_per_m, dd.cov_phase_cyc2)                  # eq. (2)
             res = constrained_search(self.ff.ambiguities_cyc, self.ff.cov_aa, dd.h_cyc_per_m, dd.phase_cyc,

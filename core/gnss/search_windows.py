@@ -18,9 +18,8 @@ DEG = math.pi / 180.0
 
 @dataclass(frozen=True)
 class Windows:
-    kwargs: dict                 # keyword arguments of constrained_search
+    kwargs: dict                 # keyword arguments of constrained_search (m, rad)
     label: str                   # the active set, e.g. "length+pitch+yaw" or "length"
-    info: dict                   # JSON-ready description (degrees)
 
 
 def search_windows(p: FusionParams, constraints: str, hint: AttitudeHint | None) -> Windows:
@@ -29,12 +28,10 @@ def search_windows(p: FusionParams, constraints: str, hint: AttitudeHint | None)
     leaves its window out)."""
     kw: dict = {}
     names: list[str] = []
-    info: dict = {}
     if constraints == "none":
-        return Windows(kw, "none", info)
+        return Windows(kw, "none")
     kw.update(length_m=p.baseline_length_m, dlength_m=p.dlength_m)                # eqs. (3), (4)
     names.append("length")
-    info.update(length_m=p.baseline_length_m, dlength_m=p.dlength_m)
     max_sig = p.max_window_sigma_deg * DEG
     for ang, tol_deg, cap in (("pitch", p.dpitch_deg, math.pi / 2), ("yaw", p.dyaw_deg, math.pi / 2)):
         if ang not in constraints or hint is None:
@@ -45,6 +42,4 @@ def search_windows(p: FusionParams, constraints: str, hint: AttitudeHint | None)
         tol = min(tol_deg * DEG + p.widen_sigma * (s if math.isfinite(s) else 0.0), cap)
         kw[f"{ang}_rad"], kw[f"d{ang}_rad"] = x, tol                                 # eqs. (5)-(13)
         names.append(ang)
-        info[f"{ang}0_deg"] = round(math.degrees(x) % 360.0 if ang == "yaw" else math.degrees(x), 3)
-        info[f"d{ang}_deg"] = round(math.degrees(tol), 3)
-    return Windows(kw, "+".join(names), info)
+    return Windows(kw, "+".join(names))
