@@ -212,7 +212,7 @@ def test_leveled_setup_keeps_roll_zero_and_tracks_pitch_on_a_pitched_turn():
 
 
 def test_yaw_only_runs_on_a_z_gyro_only_stream_without_magnetometer():
-    # GIVEN only the z gyro (the daemon skeleton's simulated stream), no magnetometer
+    # GIVEN only the z gyro (the yaw-profile simulator's stream), no magnetometer
     sim = simulate(10.0, pitch=0.0, roll=0.0, p=SIM_PARAMS, seed=6, bias0=(0, 0, 0.002))
     g = sim.gyro.copy()
     g[:, :2] = np.nan
