@@ -25,6 +25,7 @@ from core.attitude import (AID_ACC, AID_GNSS_PITCH, AID_GNSS_YAW, AID_MAG, AID_M
 from core.attitude.params import (PARAM_VECTOR, PR_HUBER_K, PR_MAG_ON, PR_SETUP, PR_ZARU_MODE,
                                   SETUP_FULL, ZARU_ALWAYS, param_vector)
 from core.frames import ACC_DTYPE, GYRO_DTYPE, MAG_DTYPE
+from core.numba_cache import sources_digest
 from core.params import ParamError
 from core.rotation import quat_conj, quat_mul, rotvec_from_quat
 from service.config import ConfigError, from_dict
@@ -637,11 +638,12 @@ def _core_imports(module):
 
 def test_the_cache_key_covers_every_module_the_kernels_are_built_from():
     # numba keys a cached kernel on its own file only; the entry points of core.attitude.kernels
-    # (the only cached ones) carry a digest of KERNEL_MODULES in their closure instead
+    # (the only cached ones) carry a digest of KERNEL_MODULES in their closure instead (the
+    # premise and the scan of every cached kernel: tests/test_numba_cache.py)
     built_from = {m.__name__ for m in kernels.KERNEL_MODULES}
-    validation_only = {"core.params"}                 # AttitudeParams.__post_init__, not a kernel
+    not_kernels = {"core.params", "core.numba_cache"}  # AttitudeParams.__post_init__; the digest
     for module in kernels.KERNEL_MODULES + (kernels,):
-        missing = _core_imports(module) - built_from - validation_only - {"core.attitude"}
+        missing = _core_imports(module) - built_from - not_kernels - {"core.attitude"}
         assert not missing, f"{module.__name__} imports {missing}, not in KERNEL_MODULES"
     package = Path(kernels.__file__).parent
     cached = [f.name for f in package.glob("*.py") if "cache=True" in f.read_text()]
@@ -650,43 +652,4 @@ def test_the_cache_key_covers_every_module_the_kernels_are_built_from():
                     kernels.output_kernel, kernels.init_cov_kernel)
     for d in entry_points:
         assert [c.cell_contents for c in d.py_func.__closure__] == [kernels.SOURCES_DIGEST]
-    assert kernels.SOURCES_DIGEST == kernels.sources_digest(kernels.KERNEL_MODULES)
-
-
-def test_a_changed_callee_module_recompiles_an_entry_point_keyed_like_the_kernels(tmp_path):
-    # the premise of core.attitude.kernels, on the installed numba: a cached closure over the
-    # digest of its callees' sources is reused while they are unchanged and recompiled when one
-    # changes (a plain cache=True kernel would keep the callee's old code)
-    pkg = tmp_path / "keyed"
-    pkg.mkdir()
-    (pkg / "__init__.py").write_text("")
-    (pkg / "callee.py").write_text("from numba import njit\n\n@njit\ndef h(x):\n    return 2.0 * x\n")
-    (pkg / "entry.py").write_text(
-        "from numba import njit\n"
-        "from core.attitude.kernels import sources_digest\n"
-        "from keyed import callee\n"
-        "from keyed.callee import h\n"
-        "def _make(digest):\n"
-        "    @njit(cache=True)\n"
-        "    def k(x):\n"
-        "        digest\n"
-        "        return h(x)\n"
-        "    return k\n"
-        "k = _make(sources_digest((callee,)))\n")
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path), root]),
-               NUMBA_CACHE_DIR=str(tmp_path / "cache"), PYTHONDONTWRITEBYTECODE="1")
-    code = "from keyed.entry import k; print(k(3.0), k.stats.cache_hits[(k.signatures[0])])"
-
-    def run():
-        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                             timeout=300)
-        assert out.returncode == 0, out.stderr
-        value, hits = out.stdout.split()
-        return float(value), int(hits)
-
-    assert run() == (6.0, 0)                          # compiled
-    assert run() == (6.0, 1)                          # from the cache
-    (pkg / "callee.py").write_text("from numba import njit\n\n@njit\ndef h(x):\n    return x + 10.0\n")
-    assert run() == (13.0, 0)                         # the callee changed: compiled again
-    assert run() == (13.0, 1)
+    assert kernels.SOURCES_DIGEST == sources_digest(kernels.KERNEL_MODULES)

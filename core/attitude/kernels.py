@@ -1,25 +1,18 @@
 """The compiled entry points of the attitude filter: what :class:`AttitudeFilter` calls.
 
-Why a module of its own: numba's on-disk cache (``cache=True``) is keyed on the source file of
-the cached function only. A kernel that calls kernels of other modules has their machine code
-inside its own cache entry, so after a change to, say, the magnetometer module it would load the
-old code (numba documents this: "Cache invalidation fails to recognize changes in functions
-defined in a different file"). Therefore:
+Why a module of its own: numba's on-disk cache is keyed on the cached function's own source
+file only, and these kernels are compiled from a dozen modules (``core.numba_cache``). So:
 
 * only the functions below are cached; every other kernel of the package is a plain ``@njit``
   that is compiled as part of them;
-* each entry point closes over :data:`SOURCES_DIGEST`, a SHA-256 of every module the kernels
-  are built from (:data:`KERNEL_MODULES`). numba hashes a cached function's closure variables
-  into its cache key, so any change to any of those files compiles the entry points afresh and
-  an unchanged tree loads them from the cache.
+* each entry point closes over :data:`SOURCES_DIGEST`, the ``core.numba_cache.sources_digest``
+  of every module the kernels are built from (:data:`KERNEL_MODULES`), so a change to any of
+  those files compiles them afresh and an unchanged tree loads them from the cache.
 
 The wrappers only forward their arguments; the compiled code is that of the wrapped functions.
 """
 
 from __future__ import annotations
-
-import hashlib
-from pathlib import Path
 
 from numba import njit
 
@@ -29,17 +22,10 @@ from core.attitude import (aid_accelerometer, aid_gnss, aid_magnetometer, aid_ze
 from core.attitude.history import fuse_delayed, run_samples, step_sample
 from core.attitude.record import write_output
 from core.attitude.update import init_cov
+from core.numba_cache import sources_digest
 
 KERNEL_MODULES = (layout, params, record, update, propagation, aid_accelerometer, aid_magnetometer,
                   aid_zero_rate, aid_gnss, step, history, rotation)
-
-
-def sources_digest(modules) -> str:
-    """SHA-256 over the source files of ``modules``, in order."""
-    h = hashlib.sha256()
-    for module in modules:
-        h.update(Path(module.__file__).read_bytes())
-    return h.hexdigest()
 
 
 SOURCES_DIGEST = sources_digest(KERNEL_MODULES)

@@ -2,7 +2,10 @@
 
 All kernels are ``nogil=True, cache=True`` and take float64 / int64 arrays only, so each has a
 single specialisation (the Python wrappers convert their inputs). Integers are carried as
-float64 holding exact integer values (|value| < 2**52) and converted to int64 at the end.
+float64 holding exact integer values (|value| < 2**52) and converted to int64 at the end. They
+call nothing outside this file, so numba's own cache key (this file) is right for them
+(``core.numba_cache``); the Extended LAMBDA of ``_kernels_constrained``, which calls them, is
+keyed on both files.
 
 Notation (Teunissen 1995; Chang, Yang & Zhou 2005 "MLAMBDA"):
 

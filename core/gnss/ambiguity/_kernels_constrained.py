@@ -13,18 +13,25 @@ Structure (exact, see core/gnss/ambiguity/constrained.py for the maths and conve
 3. Check each complete triple exactly (length, pitch, yaw of r_p), then search the n-3
    remaining ambiguities with MLAMBDA on the decorrelated Qr|p (decorrelated once: Qr|p does
    not depend on a_p), all leaves going into one m-best store whose bound shrinks globally.
+
+Caching: the search is compiled with the ILS kernels of ``_kernels`` inside it, so only the
+entry point :data:`constrained_kernel` is cached, keyed on the digest of both files
+(:data:`KERNEL_MODULES`, ``core.numba_cache``); the functions here are plain ``@njit``.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 from numba import njit
 
+from core.gnss.ambiguity import _kernels
 from core.gnss.ambiguity._kernels import (ERR_DEGENERATE_PRIMARIES, ERR_NONFINITE, ST_BUDGET,
                                      ST_NONE, ST_OK, check_inputs, ils_search, ils_work_size,
                                      ltdl, reduce_z, sort_store, store_bound, store_insert)
+from core.numba_cache import sources_digest
 
 INF = np.inf
 EPS_CYC = 1e-6      # outward margin of the pruning intervals; the exact test decides
@@ -33,7 +40,7 @@ C_USE_LEN, C_R_IN, C_R_OUT, C_USE_PITCH, C_TH_LO, C_TH_HI, C_USE_YAW, C_PSI0, C_
 N_CONS = 9
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True)
 def inv3(A, out):
     """3x3 inverse by the adjugate; returns det (0 if singular)."""
     c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
@@ -54,7 +61,7 @@ def inv3(A, out):
     return det
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True)
 def chol_lower(A, C):
     """A = C C^T (C lower); False if A is not positive definite."""
     n = A.shape[0]
@@ -75,7 +82,7 @@ def chol_lower(A, C):
     return True
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True)
 def snap_down(x, lo1, hi1, lo2, hi2):
     """Largest admissible integer <= x in [lo1, hi1] U [lo2, hi2] (hi1 < lo2), or -inf."""
     if lo2 <= hi2 and x >= lo2:
@@ -85,7 +92,7 @@ def snap_down(x, lo1, hi1, lo2, hi2):
     return -INF
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True)
 def snap_up(x, lo1, hi1, lo2, hi2):
     """Smallest admissible integer >= x in [lo1, hi1] U [lo2, hi2] (hi1 < lo2), or +inf."""
     if lo1 <= hi1 and x <= hi1:
@@ -95,13 +102,13 @@ def snap_up(x, lo1, hi1, lo2, hi2):
     return INF
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True)
 def x_range(phi, rho_lo, rho_hi):
     """Integers x with rho = phi - x in [rho_lo, rho_hi] (widened by EPS_CYC)."""
     return np.ceil(phi - rho_hi - EPS_CYC), np.floor(phi - rho_lo + EPS_CYC)
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True)
 def triple_ok(r, cons):
     """The exact constraints on the primary baseline r (ENU, m): length, pitch, yaw window."""
     rr = math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
@@ -123,7 +130,7 @@ def triple_ok(r, cons):
     return True
 
 
-@njit(nogil=True, cache=True)
+@njit(nogil=True)
 def seed_store(a, G, phip, ahp, B, Hp, Qppi, cons, zr0, Kz, Lr, Dr, cand, s, st, max_nodes,
                work):
     """Without the length constraint the feasible primaries form an unbounded cone and the
@@ -171,8 +178,8 @@ def seed_store(a, G, phip, ahp, B, Hp, Qppi, cons, zr0, Kz, Lr, Dr, cand, s, st,
         ils_search(zin, Lr, Dr, f, xp, cand, s, st, max_nodes, work)
 
 
-@njit(nogil=True, cache=True)
-def constrained_kernel(a, Q, G, phi, p, cons, slabs, Cw, m, max_nodes, sym_rtol):
+@njit(nogil=True)
+def extended_lambda(a, Q, G, phi, p, cons, slabs, Cw, m, max_nodes, sym_rtol):
     """Extended LAMBDA. ``slabs`` (k, 5): rows (c_e, c_n, c_u, lo, hi) of linear bounds
     lo <= c^T r_p <= hi applied at the last primary; ``Cw`` lower Cholesky factor of the DD
     phase covariance for the LSQ baseline, or (0, 0) for unweighted.
@@ -503,3 +510,23 @@ def constrained_kernel(a, Q, G, phi, p, cons, slabs, Cw, m, max_nodes, sym_rtol)
     else:
         status = ST_OK
     return status, F, s, rp_out, rl_out, found, st[2], n_primary
+
+
+KERNEL_MODULES = (_kernels, sys.modules[__name__])
+SOURCES_DIGEST = sources_digest(KERNEL_MODULES)
+
+
+def _entry_point(digest: str):
+    # `digest` is referenced in the body so that it is in the function's closure (and so in
+    # numba's cache key); it compiles to nothing.
+
+    @njit(nogil=True, cache=True)
+    def constrained_kernel(a, Q, G, phi, p, cons, slabs, Cw, m, max_nodes, sym_rtol):
+        """The Extended LAMBDA (:func:`extended_lambda`), cached."""
+        digest
+        return extended_lambda(a, Q, G, phi, p, cons, slabs, Cw, m, max_nodes, sym_rtol)
+
+    return constrained_kernel
+
+
+constrained_kernel = _entry_point(SOURCES_DIGEST)
