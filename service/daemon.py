@@ -29,6 +29,7 @@ from service.pipeline import Pipeline
 from service.sdnotify import Notifier
 from service.state_store import StatePersistence, StateStore, sensor_fingerprint
 from service.status import LoopStats, build_status
+from service.zenoh_io import Publishers, daemon_session
 
 log = logging.getLogger("compass")
 
@@ -68,8 +69,6 @@ class Daemon:
         self.stop_event.set()
 
     def run(self) -> int:
-        from service.zenoh_io import Publishers, daemon_session
-
         cfg = self.cfg
         signal.signal(signal.SIGTERM, self.request_stop)
         signal.signal(signal.SIGINT, self.request_stop)

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from service.config import ConfigError, load
+from service.zenoh_io import client_session, key
 
 PRINT_PERIOD_S = 0.5
 START_TIMEOUT_S = 30.0
@@ -67,8 +68,6 @@ def _stop(procs) -> list[int]:
 
 
 def main(args) -> int:
-    from service.zenoh_io import client_session, key
-
     try:
         cfg = load(args.config)
     except ConfigError as e:

@@ -36,6 +36,7 @@ from drivers.gnss import receiver_driver
 from drivers.imu.bridge import BridgeParser
 from drivers.imu.can_bridge import CanBridgeParser
 from drivers.imu.decoder import ImuDecoder
+from service.fixer import build_fusion
 from service.payloads import attitude_payload
 
 GNSS_HOLDOFF_NS = 100_000_000      # 0.1 s: GNSS frames wait this long for the gyro stream
@@ -91,7 +92,6 @@ def make_estimator(cfg):
     [gyro_yaw] initial heading until an aiding sets the yaw. With an IMU and both GNSS receivers
     (a, b): the fusion of the inertial filter with the GNSS compass (service.fixer.build_fusion)."""
     if cfg.imu is not None and {"a", "b"} <= set(cfg.gnss):
-        from service.fixer import build_fusion
         return build_fusion(cfg)
     setup = cfg.imu.setup if cfg.imu is not None else "yaw_only"
     initial_yaw = math.radians(cfg.section("gyro_yaw").initial_yaw_deg)

@@ -14,7 +14,9 @@ import sys
 
 from drivers.recording import RecordingError, RecordingReader
 from service.config import ConfigError
+from service.daemon import load_pipeline
 from service.payloads import to_json
+from service.zenoh_io import Publishers, daemon_session
 
 
 def add_arguments(p):
@@ -43,8 +45,6 @@ def replay(pipeline, records, emit) -> dict:
 
 
 def main(args) -> int:
-    from service.daemon import load_pipeline
-
     try:
         cfg, pipeline = load_pipeline(args.config)
         reader = RecordingReader(args.recording)
@@ -53,7 +53,6 @@ def main(args) -> int:
         return 2
     pubs = session = None
     if args.publish:
-        from service.zenoh_io import Publishers, daemon_session
         session = daemon_session(cfg.zenoh)
         pubs = Publishers(session, cfg.device_id)
     last = {}

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from core.params import check
+from service.config import build
 from sim.constellation import Obstruction
 from sim.gnss import GnssParams
 from sim.sensors import AccelParams, BridgeClockParams, GyroParams, MagParams
@@ -191,5 +192,4 @@ class Scenario:
 
 def load_scenario(data: dict, file: str = "<dict>") -> Scenario:
     """Validate a parsed scenario table (without the runner's ``source`` key)."""
-    from service.config import build
     return build(Scenario, data, file)
