@@ -43,13 +43,15 @@ def dd_epoch(los: np.ndarray, el: np.ndarray, r: np.ndarray, rng, sp=0.004, sc=0
     sd_p = los @ r / LAMBDA_L1_M + n_sd + rng.normal(0, np.sqrt(var_p))
     sd_c = los @ r + rng.normal(0, np.sqrt(var_c))
     n = len(oth)
-    dd = DdEpoch(week=2320, tow_s=0.0, t_gps_s=0.0, ref_prn=100, prev_ref_prn=None, prns=tuple(range(1, n + 1)),
+    dd = DdEpoch(week=2320, tow_s=0.0, t_gps_s=0.0, refs={"G": "G99"}, prev_refs={}, ref_slips=frozenset(),
+                 svs=tuple(f"G{k:02d}" for k in range(1, n + 1)), row_ref=("G99",) * n,
+                 wavelength_m=np.full(n, LAMBDA_L1_M),
                  phase_cyc=sd_p[oth] - sd_p[ref], code_m=sd_c[oth] - sd_c[ref],
                  h_cyc_per_m=(los[oth] - los[ref]) / LAMBDA_L1_M,
                  cov_phase_cyc2=dd_covariance(var_p[oth], var_p[ref]), cov_code_m2=dd_covariance(var_c[oth], var_c[ref]),
-                 slip=np.ones(n, bool), ref_slip=False, el_rad=el[oth], az_rad=np.zeros(n), ref_el_rad=el[ref],
-                 los_enu=los[oth], ref_los_enu=los[ref], master_ecef_m=np.zeros(3), lat_rad=0.6, lon_rad=2.4,
-                 clock_a_s=0.0, clock_b_s=0.0, align_s=0.0)
+                 slip=np.ones(n, bool), el_rad=el[oth], az_rad=np.zeros(n), los_enu=los[oth],
+                 ref_el_rad={"G99": el[ref]}, ref_los_enu={"G99": los[ref]}, master_ecef_m=np.zeros(3),
+                 lat_rad=0.6, lon_rad=2.4, clock_a_s=0.0, clock_b_s=0.0, align_s=0.0)
     return dd, (n_sd[oth] - n_sd[ref])
 
 

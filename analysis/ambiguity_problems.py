@@ -40,23 +40,25 @@ def _site_dir() -> Path:
     raise FileNotFoundError("septentrio_2rx_1m_static_matrtklib/base.nav not found beside the repo")
 
 
-def site_skies(step_s: float = 300.0, mask_deg: float = 10.0) -> list[tuple[np.ndarray, np.ndarray]]:
-    """[(los_enu (k, 3), elevation_rad (k,)), ...] at the real site, every ``step_s``."""
+def site_skies(step_s: float = 300.0, mask_deg: float = 10.0, systems: str = "G") -> list[tuple[np.ndarray, np.ndarray]]:
+    """[(los_enu (k, 3), elevation_rad (k,)), ...] at the real site, every ``step_s``; satellites of
+    ``systems`` (RINEX letters, default GPS)."""
     d = _site_dir()
     lat, lon, h = (float(v) for v in (d / "base_position.txt").read_text().split()[:3])
     rx = geodetic_to_ecef(math.radians(lat), math.radians(lon), h)
     store = EphemerisStore()
     for eph in read_nav(d / "base.nav").ephemerides:
-        store.add(eph)
-    weeks = {e.week for p in store.prns() for e in store.all(p)}
+        if eph.system in systems:
+            store.add(eph)
+    weeks = {e.week for p in store.svs() for e in store.all(p)}
     week = min(weeks)
-    toes = [e.toe_s for p in store.prns() for e in store.all(p) if e.week == week]
+    toes = [e.toe_s for p in store.svs() for e in store.all(p) if e.week == week]
     t0, t1 = min(toes) - 7200.0, max(toes) + 7200.0     # select() keeps only valid ephemerides
     skies = []
     for tow in np.arange(t0, t1 + 1.0, step_s):
         los, el = [], []
-        for prn in store.prns():
-            eph = store.select(prn, week, float(tow))
+        for sv in store.svs():
+            eph = store.select(sv, week, float(tow))
             if eph is None:
                 continue
             enu = ecef_to_enu(sat_state(eph, week, float(tow)).pos_m, rx)

@@ -45,14 +45,16 @@ def _sky_dd(t: float, prns: list[int], ref: int, rng) -> DdEpoch:
     var_c = np.array([2 * (0.3 / math.sin(el[p])) ** 2 for p in prns])
     h = np.array([(los[p] - los[ref]) / LAMBDA_L1_M for p in prns])
     n = len(prns)
+    ref_sv = f"G{ref:02d}"
     return DdEpoch(
-        week=2320, tow_s=t, t_gps_s=t, ref_prn=ref, prev_ref_prn=None, prns=tuple(prns),
+        week=2320, tow_s=t, t_gps_s=t, refs={"G": ref_sv}, prev_refs={}, ref_slips=frozenset(),
+        svs=tuple(f"G{p:02d}" for p in prns), row_ref=(ref_sv,) * n, wavelength_m=np.full(n, LAMBDA_L1_M),
         phase_cyc=h @ r + rng.normal(0, 0.01, n), code_m=LAMBDA_L1_M * h @ r + rng.normal(0, 0.5, n),
         h_cyc_per_m=h, cov_phase_cyc2=dd_covariance(var_p, 2 * (0.004 / math.sin(el[ref])) ** 2),
         cov_code_m2=dd_covariance(var_c, 2 * (0.3 / math.sin(el[ref])) ** 2),
-        slip=np.zeros(n, dtype=bool), ref_slip=False, el_rad=np.array([el[p] for p in prns]),
-        az_rad=np.zeros(n), ref_el_rad=el[ref], los_enu=np.array([los[p] for p in prns]),
-        ref_los_enu=los[ref], master_ecef_m=np.zeros(3), lat_rad=0.6, lon_rad=2.4,
+        slip=np.zeros(n, dtype=bool), el_rad=np.array([el[p] for p in prns]),
+        az_rad=np.zeros(n), los_enu=np.array([los[p] for p in prns]), ref_el_rad={ref_sv: el[ref]},
+        ref_los_enu={ref_sv: los[ref]}, master_ecef_m=np.zeros(3), lat_rad=0.6, lon_rad=2.4,
         clock_a_s=0.0, clock_b_s=0.0, align_s=0.0)
 
 

@@ -58,6 +58,8 @@ from core.gnss.fixed_baseline import solve_fixed
 from core.gnss.fixer import GnssFixer
 from core.gnss.float_filter import FloatFilterParams
 from core.gnss.fusion_params import CONSTRAINT_SETS, FusionParams
+from core.gnss.signals import SYSTEM_NAMES
+from core.params import ParamError
 from drivers.gnss.rinex import read_nav, read_obs
 from drivers.recording import RecordingReader
 from service.config import ConfigError, build, from_dict
@@ -68,7 +70,7 @@ from service.replay import replay
 from sim.cli import RECORD_T0_NS
 from sim.cli import load_source as load_sim_source
 from sim.source import TRUTH
-from sim.truth import read_truth
+from sim.truth import TruthEpoch, read_truth
 
 PAPER = {   # Table 2 (static, 900 starts) and Table 3 (dynamic, 400 starts)
     "paper-static": {"none": (228.97, 700, 423), "length": (48.13, 900, 3),
@@ -90,6 +92,10 @@ def add_arguments(p):
                    help="configuration whose [fusion] [gnss_dd] [gnss_float] [attitude] sections apply to "
                         "simulated sources (default %(default)s)")
     p.add_argument("--duration", type=float, help="simulate only this many seconds of a scenario")
+    p.add_argument("--elevation-mask-deg", type=float,
+                   help="the double differences' elevation mask, overriding the source's [gnss_dd]")
+    p.add_argument("--systems", help="comma-separated systems of the double differences (gps, galileo, "
+                                     "beidou, qzss), overriding the source's [gnss_dd] systems")
     p.add_argument("--max-starts", type=int, help="only the first N starts (quick looks)")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                    help="processes for the starts (default %(default)s)")
@@ -108,8 +114,7 @@ class Epoch:
     dd: object | None
     hint: AttitudeHint | None
     truth_r_enu_m: np.ndarray | None = None
-    truth_ints: dict[int, int] | None = None  # prn -> N relative to truth_ref
-    truth_ref: int | None = None
+    truth: TruthEpoch | None = None          # the simulator's truth row (true DD integers)
 
 
 @dataclass
@@ -135,7 +140,17 @@ def dataset_dir(d: dict, toml_dir: Path, file: str) -> Path:
     return p if p.is_absolute() else (toml_dir / p).resolve()
 
 
-def load_dataset(path: Path) -> Experiment:
+def _dd_overrides(dd_params: DdParams, over: dict | None, file: str) -> DdParams:
+    """``--elevation-mask-deg`` / ``--systems`` on a source's DD parameters."""
+    if not over:
+        return dd_params
+    try:
+        return dataclasses.replace(dd_params, **over)
+    except ParamError as e:
+        raise ConfigError(file, f"gnss_dd.{e.key}", f"expected {e.expected}") from None
+
+
+def load_dataset(path: Path, dd_over: dict | None = None) -> Experiment:
     """A dataset TOML: RINEX pair + nav + truth + window centres (datasets/README.md)."""
     t0 = time.perf_counter()
     data = tomllib.loads(path.read_text())
@@ -166,7 +181,7 @@ def load_dataset(path: Path) -> Experiment:
         if k not in ("yaw_deg", "pitch_deg", "sigma_yaw_deg", "sigma_pitch_deg"):
             raise ConfigError(file, f"attitude.{k}", "unknown key")
     params = build(FusionParams, data.get("fusion", {}), file, "fusion")
-    dd_params = build(DdParams, data.get("gnss_dd", {}), file, "gnss_dd")
+    dd_params = _dd_overrides(build(DdParams, data.get("gnss_dd", {}), file, "gnss_dd"), dd_over, "command line")
     float_params = build(FloatFilterParams, data.get("gnss_float", {}), file, "gnss_float")
 
     nav = read_nav(files["nav"])
@@ -192,7 +207,8 @@ def load_dataset(path: Path) -> Experiment:
                 epochs.append(Epoch(ta - t_first, dd, h, r_true))
     info = {"kind": "dataset", "file": file, "data_dir": str(data_dir),
             "yaw_deg": att.get("yaw_deg"), "pitch_deg": att.get("pitch_deg"),
-            "truth_baseline_enu_m": list(r_true)}
+            "truth_baseline_enu_m": list(r_true), "systems": list(dd_params.systems),
+            "elevation_mask_deg": dd_params.elevation_mask_deg}
     return Experiment(data.get("name", path.stem), epochs, params, float_params, _interval(epochs), info,
                       time.perf_counter() - t0)
 
@@ -267,8 +283,7 @@ def _truth_epochs(pairs, truth) -> list[Epoch]:
         if te is None:
             epochs.append(Epoch(ta - t_first, dd, h))
         else:
-            epochs.append(Epoch(ta - t_first, dd, h, np.asarray(te.baseline_enu_m, float),
-                                dict(te.dd_cycles), te.ref_prn))
+            epochs.append(Epoch(ta - t_first, dd, h, np.asarray(te.baseline_enu_m, float), te))
     return epochs
 
 
@@ -287,10 +302,11 @@ def load_recording(path: Path, truth_path: Path | None, cfg) -> Experiment:
                       time.perf_counter() - t0)
 
 
-def load_scenario(path: Path, cfg, duration_s: float | None) -> Experiment:
-    """Simulate a scenario in memory (the bytes of ``compass sim --record``) and run it."""
+def load_scenario(path: Path, cfg, duration_s: float | None, systems=None) -> Experiment:
+    """Simulate a scenario in memory (the bytes of ``compass sim --record``) and run it;
+    ``systems`` (names) replaces the scenario's ``[gnss] systems``."""
     t0 = time.perf_counter()
-    src = load_sim_source(str(path))
+    src = load_sim_source(str(path), {"gnss": {"systems": list(systems)}} if systems else None)
     truth_buf = io.BytesIO()
 
     def events():
@@ -323,37 +339,44 @@ def load_scenario(path: Path, cfg, duration_s: float | None) -> Experiment:
                       time.perf_counter() - t0)
 
 
-def load_source(source: str, truth: str | None, config: str, duration_s: float | None) -> Experiment:
+def _config_with(config: str, dd_over: dict | None):
+    """The configuration file with the command line's [gnss_dd] overrides."""
+    cfg = load_config(config)
+    if not dd_over:
+        return cfg
+    sections = dict(cfg.sections, gnss_dd=_dd_overrides(cfg.section("gnss_dd"), dd_over, "command line"))
+    return dataclasses.replace(cfg, sections=sections)
+
+
+def load_source(source: str, truth: str | None, config: str, duration_s: float | None,
+                dd_over: dict | None = None) -> Experiment:
     path = Path(source)
     if path.suffix == ".toml":
         data = tomllib.loads(path.read_text())
         if "data" in data:
-            return load_dataset(path)
-        return load_scenario(path, load_config(config), duration_s)
-    return load_recording(path, Path(truth) if truth else None, load_config(config))
+            return load_dataset(path, dd_over)
+        return load_scenario(path, _config_with(config, dd_over), duration_s, (dd_over or {}).get("systems"))
+    return load_recording(path, Path(truth) if truth else None, _config_with(config, dd_over))
 
 
 # ---- judging a fix ------------------------------------------------------------------------------
 
-def judge(ep: Epoch, candidate, dd) -> tuple[bool, bool, float]:
-    """(wrong, wrong by the paper's 10 % length criterion, fixed length) of an accepted fix."""
+def judge(ep: Epoch, candidate, dd) -> tuple[bool, bool, float, float]:
+    """(wrong, wrong by the paper's 10 % length criterion, fixed length, yaw error in deg
+    against the truth baseline: NaN without one) of an accepted fix."""
     fx = solve_fixed(dd, np.asarray(candidate, dtype=float))
     r_true = ep.truth_r_enu_m
     wrong10 = r_true is not None and abs(fx.length_m - np.linalg.norm(r_true)) >= 0.10 * np.linalg.norm(r_true)
-    if ep.truth_ints is not None:
-        tref = ep.truth_ref
-
-        def n_true(q):
-            return 0 if q == tref else ep.truth_ints.get(q)
-
-        n_ref = n_true(dd.ref_prn)
-        if n_ref is not None:
-            pairs = [(c, n_true(q)) for q, c in zip(dd.prns, candidate)]
-            wrong = any(nt is not None and c != nt - n_ref for c, nt in pairs)
-            return wrong, wrong10, fx.length_m
+    yaw_err = math.nan
+    if r_true is not None:
+        yaw_err = math.degrees((fx.yaw_rad - math.atan2(r_true[0], r_true[1]) + math.pi) % (2 * math.pi) - math.pi)
+    if ep.truth is not None and all(ep.truth.n_true(m, m) is not None for m in dd.refs.values()):
+        pairs = [(c, ep.truth.n_true(q, m)) for q, m, c in zip(dd.svs, dd.row_ref, candidate)]
+        wrong = any(nt is not None and c != nt for c, nt in pairs)
+        return wrong, wrong10, fx.length_m, yaw_err
     if r_true is None:
-        return False, False, fx.length_m
-    return bool(np.linalg.norm(fx.r_enu_m - r_true) > 0.25 * LAMBDA_L1_M), wrong10, fx.length_m
+        return False, False, fx.length_m, yaw_err
+    return bool(np.linalg.norm(fx.r_enu_m - r_true) > 0.25 * LAMBDA_L1_M), wrong10, fx.length_m, yaw_err
 
 
 @dataclass
@@ -367,6 +390,7 @@ class StartResult:
     integrity_rejected: bool = False
     ratio: float = math.nan
     length_m: float = math.nan
+    yaw_err_deg: float = math.nan          # fixed yaw minus the truth baseline's yaw
 
 
 def run_start(exp: Experiment, constraints: str, k: int) -> StartResult:
@@ -377,9 +401,9 @@ def run_start(exp: Experiment, constraints: str, k: int) -> StartResult:
             continue
         ev = fixer.update(ep.dd, ep.hint)
         if ev.accepted:
-            wrong, wrong10, length = judge(ep, ev.candidate, ep.dd)
+            wrong, wrong10, length, yaw_err = judge(ep, ev.candidate, ep.dd)
             return StartResult(k, exp.epochs[k].t_s, True, (j - k + 1) * exp.dt_s, bool(wrong), bool(wrong10),
-                               bool(ev.integrity), float(ev.ratio), float(length))
+                               bool(ev.integrity), float(ev.ratio), float(length), float(yaw_err))
     return StartResult(k, exp.epochs[k].t_s, False)
 
 
@@ -408,7 +432,9 @@ def summarize(constraints: str, res: list[StartResult], exp: Experiment) -> dict
     fixed = [r for r in res if r.fixed]
     t = [r.ttff_s for r in fixed]
     p = exp.params
+    yaw = np.array([r.yaw_err_deg for r in fixed if math.isfinite(r.yaw_err_deg)])
     return {"constraints": constraints, "starts": len(res), "fixes": len(fixed),
+            "first_epoch_correct": int(sum(r.ttff_s <= exp.dt_s + 1e-9 and not r.wrong for r in fixed)),
             "wrong_fixes": int(sum(r.wrong for r in fixed)),
             "wrong_fixes_length_10pct": int(sum(r.wrong10 for r in fixed)),
             "mean_ttff_s": round(float(np.mean(t)), 4) if t else None,
@@ -416,7 +442,18 @@ def summarize(constraints: str, res: list[StartResult], exp: Experiment) -> dict
             "integrity_rejected": int(sum(r.integrity_rejected for r in fixed)),
             "dl_m": p.dlength_m if constraints != "none" else None,
             "dtheta_deg": p.dpitch_deg if "pitch" in constraints else None,
-            "dpsi_deg": p.dyaw_deg if "yaw" in constraints else None}
+            "dpsi_deg": p.dyaw_deg if "yaw" in constraints else None,
+            "yaw_error_rms_deg": round(float(np.sqrt(np.mean(yaw ** 2))), 4) if yaw.size else None,
+            "yaw_error_max_deg": round(float(np.max(np.abs(yaw))), 4) if yaw.size else None,
+            "satellites_by_system": satellites_by_system(exp)}
+
+
+def satellites_by_system(exp: Experiment) -> dict:
+    """Mean number of satellites in the double differences per system (references included),
+    over the epochs with double differences: {"gps": 9.0, "galileo": 6.0, ...}."""
+    counts = [ep.dd.satellites_by_system() for ep in exp.epochs if ep.dd is not None]
+    systems = sorted({s for c in counts for s in c}, key="GECJ".index)
+    return {SYSTEM_NAMES[s]: round(sum(c.get(s, 0) for c in counts) / len(counts), 2) for s in systems}
 
 
 def plot(path: str, exp: Experiment, results: dict[str, list[StartResult]]) -> None:
@@ -479,14 +516,17 @@ def window_report(exp: Experiment) -> str:
 
 def _table(rows: list[dict], exp: Experiment) -> str:
     paper = PAPER.get(exp.name, {})
-    head = f"{'constraints':<18} {'starts':>6} {'fixes':>6} {'wrong':>6} {'wrong10%':>8} {'mean s':>8} {'max s':>7} {'integ.rej':>9}"
+    head = (f"{'constraints':<18} {'starts':>6} {'fixes':>6} {'1st ep':>6} {'wrong':>6} {'wrong10%':>8} {'mean s':>8} "
+            f"{'max s':>7} {'integ.rej':>9} {'yaw rms':>7} {'yaw max':>7}")
     if paper:
         head += "   paper: mean / fixes / wrong"
     lines = [head]
     for r in rows:
-        s = (f"{r['constraints']:<18} {r['starts']:>6} {r['fixes']:>6} {r['wrong_fixes']:>6} "
-             f"{r['wrong_fixes_length_10pct']:>8} {r['mean_ttff_s'] if r['mean_ttff_s'] is not None else '-':>8} "
-             f"{r['max_ttff_s'] if r['max_ttff_s'] is not None else '-':>7} {r['integrity_rejected']:>9}")
+        def opt(x, w):
+            return f"{x if x is not None else '-':>{w}}"
+        s = (f"{r['constraints']:<18} {r['starts']:>6} {r['fixes']:>6} {r['first_epoch_correct']:>6} {r['wrong_fixes']:>6} "
+             f"{r['wrong_fixes_length_10pct']:>8} {opt(r['mean_ttff_s'], 8)} {opt(r['max_ttff_s'], 7)} "
+             f"{r['integrity_rejected']:>9} {opt(r['yaw_error_rms_deg'], 7)} {opt(r['yaw_error_max_deg'], 7)}")
         if r["constraints"] in paper:
             m, f, w = paper[r["constraints"]]
             s += f"   {m} / {f} / {w}"
@@ -496,8 +536,13 @@ def _table(rows: list[dict], exp: Experiment) -> str:
 
 def main(args) -> int:
     t0 = time.perf_counter()
+    dd_over = {}
+    if args.elevation_mask_deg is not None:
+        dd_over["elevation_mask_deg"] = args.elevation_mask_deg
+    if args.systems is not None:
+        dd_over["systems"] = tuple(x.strip() for x in args.systems.split(",") if x.strip())
     try:
-        exp = load_source(args.source, args.truth, args.config, args.duration)
+        exp = load_source(args.source, args.truth, args.config, args.duration, dd_over)
     except (ConfigError, FileNotFoundError, ValueError, OSError) as e:
         print(f"compass ttff: {e}", file=sys.stderr)
         return 2
@@ -532,6 +577,8 @@ def main(args) -> int:
         print(f"TTFF {exp.name} ({exp.info.get('kind')}: {exp.info.get('file')}), {len(exp.epochs)} epochs, "
               f"epoch interval {exp.dt_s:g} s; tolerances dl = {exp.params.dlength_m} m, "
               f"dtheta = {exp.params.dpitch_deg} deg, dpsi = {exp.params.dyaw_deg} deg")
+        print("satellites in the double differences (mean per epoch): "
+              + ", ".join(f"{k} {v:g}" for k, v in satellites_by_system(exp).items()))
         print(window_report(exp))
         print(_table(rows, exp))
         print(f"time: load {exp.load_s:.1f} s, sets {times}, total {total:.1f} s ({args.workers} workers)")

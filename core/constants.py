@@ -1,4 +1,5 @@
-"""Physical constants and GPS L1 C/A signal parameters (IS-GPS-200, WGS 84)."""
+"""Physical constants, GPS L1 C/A signal parameters (IS-GPS-200, WGS 84) and the orbit constants
+of Galileo and BeiDou (carriers of every system: core.gnss.signals)."""
 
 C_MPS = 299_792_458.0                 # speed of light in vacuum, m/s (IS-GPS-200 20.3.4.3)
 F_L1_HZ = 1_575.42e6                  # GPS L1 carrier frequency, Hz
@@ -15,3 +16,12 @@ E2_WGS84 = F_WGS84 * (2.0 - F_WGS84)  # first eccentricity squared
 
 SECONDS_PER_WEEK = 604_800.0
 G0_MPS2 = 9.80665                     # standard gravity, m/s^2
+
+# Galileo (OS SIS ICD v2.0 5.1.1) and BeiDou (CGCS2000, BDS-SIS-ICD-B1I-3.0 5.2.4) orbit constants;
+# QZSS uses the GPS ones (IS-QZSS-PNT 5.5). Sources: ../shared/reference/multi-gnss.md section 4.
+GM_GAL_M3PS2 = 3.986004418e14
+OMEGA_E_GAL_RPS = 7.2921151467e-5
+F_REL_GAL_S_PER_SQRT_M = -4.442807309e-10
+GM_BDS_M3PS2 = 3.986004418e14
+OMEGA_E_BDS_RPS = 7.2921150e-5
+F_REL_BDS_S_PER_SQRT_M = -4.442807309e-10

@@ -154,11 +154,13 @@ def warm_up() -> float:
     r = np.array([0.1, 0.17, 0.0])
     h = (los[:5] - los[5]) / LAMBDA_L1_M
     var = np.full(5, 2e-5)
-    dd = DdEpoch(week=2320, tow_s=0.0, t_gps_s=0.0, ref_prn=99, prev_ref_prn=None, prns=(1, 2, 3, 4, 5),
+    svs = ("G01", "G02", "G03", "G04", "G05")
+    dd = DdEpoch(week=2320, tow_s=0.0, t_gps_s=0.0, refs={"G": "G06"}, prev_refs={}, ref_slips=frozenset(),
+                 svs=svs, row_ref=("G06",) * 5, wavelength_m=np.full(5, LAMBDA_L1_M),
                  phase_cyc=h @ r + 3.0, code_m=LAMBDA_L1_M * h @ r, h_cyc_per_m=h,
                  cov_phase_cyc2=dd_covariance(var, 2e-5), cov_code_m2=dd_covariance(var * 1e4, 0.2),
-                 slip=np.ones(5, bool), ref_slip=False, el_rad=np.full(5, 0.8), az_rad=np.zeros(5),
-                 ref_el_rad=1.5, los_enu=los[:5], ref_los_enu=los[5], master_ecef_m=np.zeros(3),
+                 slip=np.ones(5, bool), el_rad=np.full(5, 0.8), az_rad=np.zeros(5),
+                 los_enu=los[:5], ref_el_rad={"G06": 1.5}, ref_los_enu={"G06": los[5]}, master_ecef_m=np.zeros(3),
                  lat_rad=0.6, lon_rad=2.4, clock_a_s=0.0, clock_b_s=0.0, align_s=0.0)
     GnssFixer(FusionParams()).update(dd, AttitudeHint(0, float(np.arctan2(r[0], r[1])), 0.05, 0.0, 0.05))
     return time.perf_counter() - t0

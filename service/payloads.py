@@ -24,6 +24,7 @@ import math
 
 from core.attitude import AttitudeSample
 from core.gnss.fix_records import FixEvent, IntegrityEvent
+from core.gnss.signals import SYSTEM_NAMES
 from core.gnss.timescales import gps_minus_utc_s
 
 __all__ = ["SCHEMAS", "attitude_payload", "fix_payload", "status_header", "fusion_status",
@@ -32,7 +33,7 @@ __all__ = ["SCHEMAS", "attitude_payload", "fix_payload", "status_header", "fusio
 # payload kind (the key's last segment) -> (schema name, version). The version counts
 # incompatible changes of that payload (a field removed or renamed, its type, unit or meaning
 # changed); a field added keeps it (subscribers ignore fields they do not know).
-SCHEMAS = {"attitude": ("compass.attitude", 1), "fix": ("compass.fix", 1),
+SCHEMAS = {"attitude": ("compass.attitude", 1), "fix": ("compass.fix", 2),
            "status": ("compass.status", 1)}
 
 WEEK_US = 604_800_000_000
@@ -119,7 +120,9 @@ def fix_payload(ev: FixEvent) -> dict:
     """The fix payload of one epoch's outcome."""
     return {**_schema("fix"), "t_mono_ns": ev.t_ns, **_epoch_gps_time(ev.week, ev.t_gps_s),
             "state": ev.state, "accepted": ev.accepted, "satellites": ev.n_sats,
-            "ref_prn": ev.ref_prn, "prns": list(ev.prns), "constraints": ev.constraints,
+            "satellites_by_system": _by_system(ev.satellites_by_system),
+            "tracked_by_system": _by_system(ev.tracked_by_system),
+            "refs": dict(ev.refs), "svs": list(ev.svs), "constraints": ev.constraints,
             "windows": _windows(ev.windows), "ratio": _num(ev.ratio, 3), "sqnorm": _num(ev.sqnorm, 3),
             "candidates_visited": ev.nodes, "search_status": ev.search_status,
             "baseline_enu_m": [_num(x, 6) for x in ev.baseline_enu_m],
@@ -127,10 +130,15 @@ def fix_payload(ev: FixEvent) -> dict:
             "yaw_deg": _yaw_deg(ev.yaw_rad), "sigma_yaw_deg": _deg(ev.sigma_yaw_rad),
             "pitch_deg": _deg(ev.pitch_rad), "sigma_pitch_deg": _deg(ev.sigma_pitch_rad),
             "fixed_dd": ev.n_fixed, "residual_chi2": _num(ev.chi2, 3),
-            "refixed_prns": list(ev.refixed), "dropped_prns": list(ev.dropped),
+            "refixed_svs": list(ev.refixed), "dropped_svs": list(ev.dropped),
             "integrity_ok": not ev.integrity,
             "integrity": [{"flag": k, "reason": r} for k, r in ev.integrity],
             "reason": ev.reason, "search_s": _num(ev.search_s, 3), "fixed_s": _num(ev.fixed_s, 3)}
+
+
+def _by_system(by_letter: dict) -> dict:
+    """{"G": 9, "E": 7} -> {"gps": 9, "galileo": 7} (the configuration's system names)."""
+    return {SYSTEM_NAMES.get(k, k): v for k, v in by_letter.items()}
 
 
 # ---- compass/<id>/status ------------------------------------------------------------------

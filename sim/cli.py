@@ -36,7 +36,9 @@ def add_arguments(p):
     p.add_argument("--truth", help="truth file path (default: the scenario's [truth] path)")
 
 
-def load_source(path: str):
+def load_source(path: str, overrides: dict | None = None):
+    """The source of a scenario file; ``overrides`` {table: {key: value}} replace its keys
+    (``compass ttff --systems`` sets ``{"gnss": {"systems": [...]}}``)."""
     p = Path(path)
     try:
         data = tomllib.loads(p.read_text())
@@ -44,6 +46,8 @@ def load_source(path: str):
         raise ConfigError(path, "(file)", f"a readable TOML file ({e.strerror})") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(path, "(syntax)", f"valid TOML ({e})") from None
+    for table, values in (overrides or {}).items():
+        data[table] = {**data.get(table, {}), **values}
     name = data.pop("source", "yaw_profile")
     if name not in SOURCES:
         raise ConfigError(path, "source", "one of " + ", ".join(repr(s) for s in SOURCES))

@@ -1,15 +1,18 @@
-"""GPS satellites for the simulator, from real broadcast ephemerides.
+"""GNSS satellites for the simulator, from real broadcast ephemerides.
 
-The default navigation file, ``sim/data/gps_2024_06_24.nav`` (see ``sim/data/SOURCE.txt``), holds
-the 13 GPS LNAV ephemerides a Septentrio receiver decoded near Nagoya (35.13 N, 136.98 E) on
-2024-06-24 around 08:20 GPST; all are valid from about 08:00 to 12:00 GPST. A scenario picks a
-site and a start time inside that window or names another RINEX navigation file. Near the
-receiver's longitude every satellite in view has its ephemeris: 10-12 above a 10 deg mask at
-its own site (35 N), 7-9 at the scenarios' default 49 N 137 E (docs/simulator.md).
+The default navigation file, ``sim/data/mixed_2024_06_24.nav`` (see ``sim/data/SOURCE.txt``),
+holds the GPS LNAV, Galileo I/NAV, BeiDou D1/D2 and QZSS LNAV ephemerides a Septentrio receiver
+decoded near Nagoya (35.13 N, 136.98 E) on 2024-06-24 around 08:20 GPST; the GPS ones are valid
+from about 08:00 to 12:00 GPST, every system's from 08:20 to 10:00 GPST. A scenario picks a site
+and a start time inside that window, the systems it flies (``[gnss] systems``, default GPS), or
+names another RINEX navigation file. Near the receiver's longitude every GPS satellite in view
+has its ephemeris: 10-12 above a 10 deg mask at its own site (35 N), 7-9 at the scenarios'
+default 49 N 137 E (docs/simulator.md).
 
-Orbits and clocks come from ``core.gnss.orbit`` (IS-GPS-200 user algorithm) and the ephemeris
-choice from ``core.gnss.orbit.EphemerisStore.select``: the simulator uses exactly the ephemerides it
-broadcasts, so the daemon reconstructs the very orbits the observables were made from.
+Orbits and clocks come from ``core.gnss.orbit`` (the ICD user algorithm of each system) and the
+ephemeris choice from ``core.gnss.orbit.EphemerisStore.select``: the simulator uses exactly the
+ephemerides it broadcasts, so the daemon reconstructs the very orbits the observables were made
+from.
 
 Visibility: elevation above ``elevation_mask_deg`` and not behind an obstruction. An
 obstruction blocks the azimuth sector [az_min_deg, az_max_deg] (clockwise, may wrap through
@@ -30,7 +33,7 @@ from core.gnss.orbit import EphemerisStore, sagnac_rotate, sat_state
 from core.params import check
 from drivers.gnss.rinex import read_nav
 
-DEFAULT_NAV = Path(__file__).with_name("data") / "gps_2024_06_24.nav"
+DEFAULT_NAV = Path(__file__).with_name("data") / "mixed_2024_06_24.nav"
 DEG = math.pi / 180.0
 
 
@@ -56,25 +59,30 @@ class Constellation:
     """The ephemerides of a navigation file and the visibility rule of a site."""
 
     def __init__(self, ephemerides: list[KeplerEphemeris], iono: KlobucharIono | None,
-                 elevation_mask_deg: float = 10.0, obstructions: tuple[Obstruction, ...] = ()):
+                 elevation_mask_deg: float = 10.0, obstructions: tuple[Obstruction, ...] = (),
+                 systems: tuple[str, ...] = ("G",)):
+        self.systems = tuple(systems)
         self.store = EphemerisStore(keep_per_prn=64)
-        for e in ephemerides:
+        self.ephemerides = [e for e in ephemerides if e.system in self.systems]
+        for e in self.ephemerides:
             self.store.add(e)
-        self.ephemerides = list(ephemerides)
         self.iono = iono
         self.mask_rad = elevation_mask_deg * DEG
         self.obstructions = tuple(obstructions)
 
     @classmethod
     def from_file(cls, path: str | Path | None = None, **kw) -> "Constellation":
+        """Every system of the file unless ``systems`` is given."""
         nav = read_nav(Path(path) if path else DEFAULT_NAV)
+        kw.setdefault("systems", ("G", "E", "C", "J"))
         return cls(nav.ephemerides, nav.iono, **kw)
 
-    def prns(self) -> list[int]:
-        return self.store.prns()
+    def svs(self) -> list[str]:
+        """The satellites of the flown systems with an ephemeris, sorted ("E04", "G05", ...)."""
+        return self.store.svs()
 
-    def ephemeris(self, prn: int, week: int, tow_s: float) -> KeplerEphemeris | None:
-        return self.store.select(prn, week, tow_s)
+    def ephemeris(self, sv: str, week: int, tow_s: float) -> KeplerEphemeris | None:
+        return self.store.select(sv, week, tow_s)
 
     def visible(self, az_rad: float, el_rad: float) -> bool:
         return el_rad >= self.mask_rad and not any(o.blocks(az_rad, el_rad) for o in self.obstructions)
@@ -87,7 +95,7 @@ class SignalGeometry:
     range_m: float              # geometric range, satellite at transmit time in the receive-time ECEF
     range_rate_mps: float       # its time derivative (incl. the antenna's own motion)
     los_ecef: np.ndarray        # unit vector antenna -> satellite
-    sat_clock_s: float          # satellite clock offset at transmit time (L1 C/A, incl. relativity)
+    sat_clock_s: float          # satellite clock offset at transmit time (L1 band, incl. relativity)
     sat_clock_rate_sps: float
 
 

@@ -1,4 +1,7 @@
-"""GPS L1 C/A observables of two receivers on a two-antenna bar (the GNSS compass).
+"""L1-band observables of two receivers on a two-antenna bar (the GNSS compass): GPS L1 C/A,
+Galileo E1, BeiDou B1I and QZSS L1 C/A, the systems of ``[gnss] systems`` (default GPS only),
+each satellite on the first signal of ``core.gnss.signals.PREFERRED_SIGNALS`` with its own
+carrier wavelength and code chip length.
 
 Geometry. The site point is the rotation centre of the tripod head. Antenna a (master) sits at
 ``master_offset_m`` in body axes (default: half a baseline behind the centre, so the bar turns
@@ -55,17 +58,27 @@ from typing import Any, Literal
 
 import numpy as np
 
-from core.constants import C_MPS, LAMBDA_L1_M
+from core.constants import C_MPS, LAMBDA_L1_M as _LAMBDA_L1_M
 from core.frames import GnssEpoch, ReceiverPosition, SatObservation
 from core.geodesy import enu_rotation, geodetic_to_ecef
-from core.params import Variant, check, fill_options, options_field
+from core.gnss.signals import PREFERRED_SIGNALS, SYSTEM_LETTERS, sv_key, systems_from_names, wavelength_m
+from core.params import ParamError, Variant, check, fill_options, options_field
 from core.gnss.spp import klobuchar_delay_m, saastamoinen_delay_m
 from drivers.gnss import RECEIVERS, receiver_driver
 from sim.constellation import Constellation, SatTrack, gps_time_add
 from sim.trajectory import NED_TO_ENU, Trajectory, dcm_bn
 
-CHIP_M = C_MPS / 1.023e6
 TWO_PI = 2.0 * math.pi
+# code chip length per system (spreading code rate: GPS/QZSS C/A and Galileo E1 OS 1.023 Mchip/s,
+# BeiDou B1I 2.046 Mchip/s; Galileo's BOC(1,1) is modelled as BPSK, a conservative code noise)
+CHIP_M = {"G": C_MPS / 1.023e6, "E": C_MPS / 1.023e6, "J": C_MPS / 1.023e6, "C": C_MPS / 2.046e6}
+PRN_LIMITS = {"G": 32, "E": 36, "C": 63, "J": 10}
+
+
+def _system_letter(name: str, key: str) -> str:
+    if SYSTEM_LETTERS.get(name) not in PRN_LIMITS:
+        raise ParamError(key, "one of gps, galileo, beidou, qzss")
+    return SYSTEM_LETTERS[name]
 
 
 def stream(seed: int, name: str) -> np.random.Generator:
@@ -156,9 +169,15 @@ class SlipEvent:
     prn: int
     cycles: int = 0                        # 0: a random non-zero number of cycles
     flagged: bool = True                   # the receiver reports it (lock time restarts)
+    system: str = "gps"                    # the system of prn
 
     def __post_init__(self):
-        check(1 <= self.prn <= 32, "prn", "a GPS PRN 1..32")
+        letter = _system_letter(self.system, "system")
+        check(1 <= self.prn <= PRN_LIMITS[letter], "prn", f"a {self.system} PRN 1..{PRN_LIMITS[letter]}")
+
+    @property
+    def sv(self) -> str:
+        return sv_key(SYSTEM_LETTERS[self.system], self.prn)
 
 
 @dataclass(frozen=True)
@@ -167,10 +186,17 @@ class SignalLoss:
     t_end_s: float
     prns: tuple[int, ...] = ()             # empty: every satellite (a full outage)
     receivers: Literal["a", "b", "ab"] = "ab"
+    system: str = "gps"                    # the system of prns
 
     def __post_init__(self):
         check(self.t_end_s > self.t_start_s, "t_end_s", "a time after t_start_s")
-        check(all(1 <= p <= 32 for p in self.prns), "prns", "GPS PRNs 1..32")
+        letter = _system_letter(self.system, "system")
+        check(all(1 <= p <= PRN_LIMITS[letter] for p in self.prns), "prns",
+              f"{self.system} PRNs 1..{PRN_LIMITS[letter]}")
+
+    @property
+    def svs(self) -> frozenset[str]:
+        return frozenset(sv_key(SYSTEM_LETTERS[self.system], p) for p in self.prns)
 
 
 @dataclass(frozen=True)
@@ -194,8 +220,13 @@ class GnssParams:
     # 30 s frame before it (as if the daemon had been listening already), so ephemerides are
     # complete at once instead of after up to 48 s. Ashtech receivers send SNV anyway.
     ephemeris_at_start: bool = True
+    systems: tuple[str, ...] = ("gps",)    # the systems flown: any of gps, galileo, beidou, qzss
 
     def __post_init__(self):
+        try:
+            systems_from_names(list(self.systems))
+        except ValueError as e:
+            raise ParamError("systems", str(e)) from None
         check(0.05 <= self.baseline_m <= 10.0, "baseline_m", "0.05..10 m")
         check(self.master_offset_m is None or len(self.master_offset_m) == 3, "master_offset_m",
               "three numbers (body axes, m)")
@@ -207,6 +238,10 @@ class GnssParams:
         check(self.acquisition_s >= 0.0, "acquisition_s", "a number >= 0")
         check(all(not o.prns for o in self.outages), "outages", "outages without prns (all are lost)")
         check(self.position_sd_m >= 0.0, "position_sd_m", "a number >= 0")
+
+    @property
+    def system_letters(self) -> tuple[str, ...]:
+        return systems_from_names(list(self.systems))
 
 
 # ---- per-receiver state --------------------------------------------------------------------
@@ -262,13 +297,13 @@ class EpochTruth:
     tow_s: float                        # receiver time tag of the epoch
     baseline_enu_m: np.ndarray
     euler_rad: np.ndarray               # (roll, pitch, yaw) at t_s
-    ref_prn: int | None
-    dd_cycles: dict[int, int]           # N_dd = (N_a^i - N_b^i) - (N_a^ref - N_b^ref)
-    half_dd: dict[int, float]           # unresolved half cycles in the DD (nonzero entries only)
+    refs: dict[str, str]                # system -> reference sv (highest common satellite)
+    dd_cycles: dict[str, int]           # sv -> N_dd = (N_a^i - N_b^i) - (N_a^ref - N_b^ref), ref of its system
+    half_dd: dict[str, float]           # unresolved half cycles in the DD (nonzero entries only)
     outage: dict[str, bool]             # per receiver: no satellite reported
     n_sats: dict[str, int]
     clock_s: dict[str, float]           # receiver clock offsets
-    slips: dict[str, list[int]]         # PRNs with a slip at this epoch
+    slips: dict[str, list[str]]         # satellites with a slip at this epoch
 
 
 @dataclass
@@ -277,8 +312,8 @@ class EpochOutput:
     epochs: dict[str, GnssEpoch]        # t_rx_ns = 0; the world stamps it
     positions: dict[str, ReceiverPosition]
     t_out_s: dict[str, float]           # scenario time the receiver starts sending this epoch
-    half_sub: dict[str, dict[int, bool]]  # u-blox subHalfCyc per receiver and PRN
-    el_az_deg: dict[str, dict[int, tuple[float, float]]]   # tracked satellites' elevation, azimuth
+    half_sub: dict[str, dict[str, bool]]  # u-blox subHalfCyc per receiver and satellite
+    el_az_deg: dict[str, dict[str, tuple[float, float]]]   # tracked satellites' elevation, azimuth
 
 
 class GnssSimulator:
@@ -306,13 +341,14 @@ class GnssSimulator:
         self.lock_rng = stream(seed, "locks")
         self.event_rng = stream(seed, "events")
         self.out_rng = stream(seed, "output")
-        prns = self.con.prns()
+        svs = [q for q in self.con.svs() if q[0] in p.system_letters]
+        self.svs = svs
         cn0_rng = stream(seed, "cn0")
-        self.cn0_offset = {prn: cn0_rng.standard_normal() * p.noise.cn0_sat_sd_db for prn in prns}
-        # multipath GM states (unit variance) per antenna and PRN: [phase, code]
-        self.mp = {(r, prn): self.mp_rng.standard_normal(2) for r in "ab" for prn in prns}
-        self.locks: dict[str, dict[int, _Lock]] = {"a": {}, "b": {}}
-        self.visible_since: dict[str, dict[int, float]] = {"a": {}, "b": {}}
+        self.cn0_offset = {sv: cn0_rng.standard_normal() * p.noise.cn0_sat_sd_db for sv in svs}
+        # multipath GM states (unit variance) per antenna and satellite: [phase, code]
+        self.mp = {(r, sv): self.mp_rng.standard_normal(2) for r in "ab" for sv in svs}
+        self.locks: dict[str, dict[str, _Lock]] = {"a": {}, "b": {}}
+        self.visible_since: dict[str, dict[str, float]] = {"a": {}, "b": {}}
         self.pos_err = {r: np.zeros(3) for r in "ab"}
         self.pos_rng = stream(seed, "position")
         self.t_prev = {"a": -math.inf, "b": -math.inf}
@@ -335,19 +371,19 @@ class GnssSimulator:
         return NED_TO_ENU @ (c_bn @ np.array([self.p.baseline_m, 0.0, 0.0])), st.euler_rad[0]
 
     # ---- events ----
-    def _lost(self, receiver: str, prn: int, t_s: float) -> bool:
+    def _lost(self, receiver: str, sv: str, t_s: float) -> bool:
         for ev in self.p.losses + self.p.outages:
-            if receiver in ev.receivers and ev.t_start_s <= t_s < ev.t_end_s and (not ev.prns or prn in ev.prns):
+            if receiver in ev.receivers and ev.t_start_s <= t_s < ev.t_end_s and (not ev.prns or sv in ev.svs):
                 return True
         return False
 
     def _outage(self, receiver: str, t_s: float) -> bool:
         return any(receiver in ev.receivers and ev.t_start_s <= t_s < ev.t_end_s for ev in self.p.outages)
 
-    def _new_lock(self, t_s: float, pr_m: float, phase_wo_n_cyc: float, warm: bool) -> _Lock:
+    def _new_lock(self, t_s: float, pr_m: float, phase_wo_n_cyc: float, warm: bool, lam_m: float) -> _Lock:
         p = self.p
         k = int(self.lock_rng.integers(-p.ambiguity_offset_max_cyc, p.ambiguity_offset_max_cyc + 1))
-        n = int(round(pr_m / LAMBDA_L1_M - phase_wo_n_cyc)) + k
+        n = int(round(pr_m / lam_m - phase_wo_n_cyc)) + k
         lock = _Lock(t_s - (self.lock_rng.uniform(100.0, 1000.0) if warm else 0.0), n)
         if not warm and p.half_cycle_probability > 0.0:
             if self.lock_rng.random() < p.half_cycle_probability:
@@ -363,10 +399,10 @@ class GnssSimulator:
         truth_epochs: dict[str, GnssEpoch] = {}
         positions: dict[str, ReceiverPosition] = {}
         t_out: dict[str, float] = {}
-        half_sub: dict[str, dict[int, bool]] = {}
-        el_az: dict[str, dict[int, tuple[float, float]]] = {}
+        half_sub: dict[str, dict[str, bool]] = {}
+        el_az: dict[str, dict[str, tuple[float, float]]] = {}
         clocks: dict[str, float] = {}
-        slipped: dict[str, list[int]] = {"a": [], "b": []}
+        slipped: dict[str, list[str]] = {"a": [], "b": []}
         t_true: dict[str, float] = {}
         geo_cache = {}
         for r in "ab":
@@ -384,15 +420,17 @@ class GnssSimulator:
             w_r, tow_r = gps_time_add(self.week0, self.tow0, t_r)
             outage = self._outage(r, t_r)
             sats: list[SatObservation] = []
-            subs: dict[int, bool] = {}
-            geo_deg: dict[int, tuple[float, float]] = {}
+            subs: dict[str, bool] = {}
+            geo_deg: dict[str, tuple[float, float]] = {}
             rng = self.noise_rng[r]
             dt_epoch = t_r - self.t_prev[r] if math.isfinite(self.t_prev[r]) else 1.0 / p.rate_hz
-            for prn in self.con.prns():
-                eph = self.con.ephemeris(prn, w_r, tow_r)
+            for sv in self.svs:
+                eph = self.con.ephemeris(sv, w_r, tow_r)
                 if eph is None:
                     continue
-                key = (prn, k)
+                signal = PREFERRED_SIGNALS[eph.system][0]
+                lam = wavelength_m(eph.system, signal)
+                key = (sv, k)
                 if key not in geo_cache:
                     geo_cache[key] = SatTrack(eph, w_r, tow_r - 0.075)
                 track = geo_cache[key]
@@ -402,52 +440,54 @@ class GnssSimulator:
                 az = math.atan2(enu[0], enu[1]) % TWO_PI
                 # multipath GM step (phase, code), kept running for every satellite
                 phi = math.exp(-dt_epoch / nz.multipath_tau_s)
-                self.mp[(r, prn)] = phi * self.mp[(r, prn)] + math.sqrt(1.0 - phi * phi) * self.mp_rng.standard_normal(2)
-                vis = self.con.visible(az, el) and not outage and not self._lost(r, prn, t_r)
+                self.mp[(r, sv)] = phi * self.mp[(r, sv)] + math.sqrt(1.0 - phi * phi) * self.mp_rng.standard_normal(2)
+                vis = self.con.visible(az, el) and not outage and not self._lost(r, sv, t_r)
                 locks, since = self.locks[r], self.visible_since[r]
                 if not vis:
-                    locks.pop(prn, None)
-                    since.pop(prn, None)
+                    locks.pop(sv, None)
+                    since.pop(sv, None)
                     continue
-                since.setdefault(prn, -math.inf if self.first else t_r)
-                if t_r - since[prn] < p.acquisition_s:
+                since.setdefault(sv, -math.inf if self.first else t_r)
+                if t_r - since[sv] < p.acquisition_s:
                     continue
                 s_el = max(math.sin(el), 0.05)
                 # atmosphere and clocks
                 iono = nz.iono_scale * klobuchar_delay_m(self.con.iono, self.lat, self.lon, az, el, tow_r) \
                     if self.con.iono is not None else 0.0
+                if lam != _LAMBDA_L1_M:                  # the delay scales with 1/f^2 (B1I)
+                    iono *= (lam / _LAMBDA_L1_M) ** 2
                 trop = saastamoinen_delay_m(self.lat, self.h, el) if nz.troposphere else 0.0
                 clk_m = C_MPS * (clk.offset - g.sat_clock_s)
-                cn0 = (nz.cn0_zenith_dbhz + nz.cn0_elevation_db * math.log10(s_el) + self.cn0_offset[prn]
+                cn0 = (nz.cn0_zenith_dbhz + nz.cn0_elevation_db * math.log10(s_el) + self.cn0_offset[sv]
                        + rng.standard_normal() * nz.cn0_jitter_db)
                 cn0_lin = 10.0 ** (cn0 / 10.0)
                 T, d = nz.integration_s, nz.correlator_spacing_chips
                 sd_phase_cyc = math.hypot(
                     math.sqrt(nz.pll_bandwidth_hz / cn0_lin * (1.0 + 1.0 / (2.0 * T * cn0_lin))) / TWO_PI,
-                    nz.phase_floor_mm * 1e-3 / LAMBDA_L1_M)
+                    nz.phase_floor_mm * 1e-3 / lam)
                 sd_code_m = math.hypot(
-                    CHIP_M * math.sqrt(nz.dll_bandwidth_hz * d / (2.0 * cn0_lin) * (1.0 + 2.0 / (T * cn0_lin * (2.0 - d)))),
+                    CHIP_M[eph.system] * math.sqrt(nz.dll_bandwidth_hz * d / (2.0 * cn0_lin) * (1.0 + 2.0 / (T * cn0_lin * (2.0 - d)))),
                     nz.code_floor_m)
                 sd_dopp_hz = nz.doppler_sd_hz * 10.0 ** ((45.0 - cn0) / 20.0)
-                mp_ph, mp_cd = self.mp[(r, prn)]
+                mp_ph, mp_cd = self.mp[(r, sv)]
                 mp_scale = s_el ** -nz.multipath_el_exponent
                 pr = (g.range_m + clk_m + iono + trop + mp_cd * nz.multipath_code_m * mp_scale
                       + rng.standard_normal() * sd_code_m)
-                phase_wo_n = (g.range_m + clk_m - iono + trop + mp_ph * nz.multipath_phase_mm * 1e-3 * mp_scale) / LAMBDA_L1_M \
-                    + rng.standard_normal() * sd_phase_cyc
-                dopp = -(g.range_rate_mps + C_MPS * (clk.drift - g.sat_clock_rate_sps)) / LAMBDA_L1_M \
+                phase_wo_n = (g.range_m + clk_m - iono + trop + mp_ph * nz.multipath_phase_mm * 1e-3 * mp_scale) \
+                    / lam + rng.standard_normal() * sd_phase_cyc
+                dopp = -(g.range_rate_mps + C_MPS * (clk.drift - g.sat_clock_rate_sps)) / lam \
                     + rng.standard_normal() * sd_dopp_hz
-                lock = locks.get(prn)
+                lock = locks.get(sv)
                 slip = False
                 if lock is None:
-                    lock = locks[prn] = self._new_lock(t_r, pr, phase_wo_n, warm=self.first)
+                    lock = locks[sv] = self._new_lock(t_r, pr, phase_wo_n, self.first, lam)
                     slip = not self.first
                 else:
                     for ev in p.slips:
-                        if ev.receiver == r and ev.prn == prn and self.t_prev[r] < ev.t_s <= t_r:
+                        if ev.receiver == r and ev.sv == sv and self.t_prev[r] < ev.t_s <= t_r:
                             cyc = ev.cycles or int(self.event_rng.choice([-3, -2, -1, 1, 2, 3]))
                             lock.n_cyc += cyc
-                            slipped[r].append(prn)
+                            slipped[r].append(sv)
                             if ev.flagged:
                                 lock.start_s = t_r
                                 slip = True
@@ -455,20 +495,20 @@ class GnssSimulator:
                             self.event_rng.random() < p.random_slips_per_hour * dt_epoch / 3600.0:
                         lock.n_cyc += int(self.event_rng.choice([-2, -1, 1, 2]))
                         lock.start_s = t_r
-                        slipped[r].append(prn)
+                        slipped[r].append(sv)
                         slip = True
                 if lock.half_cyc and t_r >= lock.half_until_s:
                     lock.half_cyc = 0.0                  # resolved: the receiver subtracts it
                     lock.sub_half = True
                 half_resolved = t_r >= lock.half_until_s
-                subs[prn] = lock.sub_half
+                subs[sv] = lock.sub_half
                 sats.append(SatObservation(
-                    prn=prn, pseudorange_m=float(pr), carrier_phase_cyc=float(phase_wo_n + lock.n_cyc + lock.half_cyc),
+                    prn=eph.prn, system=eph.system, signal=signal, pseudorange_m=float(pr), carrier_phase_cyc=float(phase_wo_n + lock.n_cyc + lock.half_cyc),
                     doppler_hz=float(dopp), cn0_dbhz=float(cn0), lock_time_s=float(t_r - lock.start_s),
                     half_cycle_resolved=half_resolved, slip=slip, pr_std_m=sd_code_m,
                     cp_std_cyc=sd_phase_cyc, doppler_std_hz=sd_dopp_hz))
-                geo_cache[(prn, k, r)] = (el, lock)
-                geo_deg[prn] = (math.degrees(el), math.degrees(az))
+                geo_cache[(sv, k, r)] = (el, lock)
+                geo_deg[sv] = (math.degrees(el), math.degrees(az))
             truth_epochs[r] = GnssEpoch(receiver_id=r, gps_week=week, tow_s=tow, t_rx_ns=0,
                                         sats=tuple(sats), clock_reset=reset)
             half_sub[r] = subs
@@ -487,21 +527,22 @@ class GnssSimulator:
 
     def _truth(self, k, week, tow, t_a, epochs, cache, clocks, slipped) -> EpochTruth:
         base, euler = self.baseline_enu(t_a)
-        common = sorted(set(s.prn for s in epochs["a"].sats) & set(s.prn for s in epochs["b"].sats))
-        ref = max(common, key=lambda prn: cache[(prn, k, "a")][0]) if common else None
-        dd, half = {}, {}
-        if ref is not None:
+        common = sorted(set(s.sv for s in epochs["a"].sats) & set(s.sv for s in epochs["b"].sats))
+        refs, dd, half = {}, {}, {}
+        for system in sorted({q[0] for q in common}):
+            members = [q for q in common if q[0] == system]
+            ref = refs[system] = max(members, key=lambda q: cache[(q, k, "a")][0])
             la, lb = cache[(ref, k, "a")][1], cache[(ref, k, "b")][1]
             n_ref, h_ref = la.n_cyc - lb.n_cyc, la.half_cyc - lb.half_cyc
-            for prn in common:
-                if prn == ref:
+            for q in members:
+                if q == ref:
                     continue
-                ia, ib = cache[(prn, k, "a")][1], cache[(prn, k, "b")][1]
-                dd[prn] = (ia.n_cyc - ib.n_cyc) - n_ref
+                ia, ib = cache[(q, k, "a")][1], cache[(q, k, "b")][1]
+                dd[q] = (ia.n_cyc - ib.n_cyc) - n_ref
                 h = (ia.half_cyc - ib.half_cyc) - h_ref
                 if h:
-                    half[prn] = h
-        return EpochTruth(k, t_a, week, tow, base, euler, ref, dd, half,
+                    half[q] = h
+        return EpochTruth(k, t_a, week, tow, base, euler, refs, dd, half,
                           {r: not epochs[r].sats for r in "ab"}, {r: len(epochs[r].sats) for r in "ab"},
                           clocks, slipped)
 

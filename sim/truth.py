@@ -21,18 +21,20 @@ only wants the latest heading, like ``compass demo``, can read any row).
     ``week``, ``tow_s`` (the receivers' time tag of the epoch), ``t_s`` = true sampling instant
     of receiver a, attitude at ``t_s`` (``yaw_deg``, ``pitch_deg``, ``roll_deg``),
     ``baseline_enu_m`` [e, n, u] (antenna a -> antenna b, local ENU at a),
-    ``ref_prn`` (highest-elevation satellite tracked by both receivers; null if none),
-    ``dd_cycles`` {"prn": N} the true double-difference integer ambiguities
-    N = (N_a^prn - N_b^prn) - (N_a^ref - N_b^ref) of the common satellites other than ref, so that
-    phi_dd = (Phi_a - Phi_b)^prn - (Phi_a - Phi_b)^ref = (e_prn - e_ref)^T r / lambda + N + half + noise
+    ``refs`` {"G": "G13", "E": "E04", ...} (per system, the highest-elevation satellite tracked
+    by both receivers; empty if none), ``dd_cycles`` {"G05": N} the true double-difference
+    integer ambiguities N = (N_a^i - N_b^i) - (N_a^ref - N_b^ref) of the common satellites other
+    than the references, each against its own system's reference, so that
+    phi_dd = (Phi_a - Phi_b)^i - (Phi_a - Phi_b)^ref = (e_i - e_ref)^T r / lambda_i + N + half + noise
     (paper eq. (1) with r = baseline_enu_m and e pointing from the antenna to the satellite),
-    ``half_dd`` {"prn": +-0.5} unresolved half cycles in that DD (only nonzero entries),
+    ``half_dd`` {"G05": +-0.5} unresolved half cycles in that DD (only nonzero entries),
     ``outage`` {"a": bool, "b": bool} (no satellite reported), ``n_sats`` {"a": n, "b": n},
-    ``clock_s`` {"a": dt, "b": dt} receiver clock offsets, ``slips`` {"a": [prn...], "b": [...]}
+    ``clock_s`` {"a": dt, "b": dt} receiver clock offsets, ``slips`` {"a": ["G05"...], "b": [...]}
     satellites whose ambiguity changed at this epoch.
 
-The DD ambiguities of another reference satellite follow from the same row:
-N(i, ref2) = N(i, ref) - N(ref2, ref).
+The DD ambiguities of another reference satellite of the same system follow from the same row:
+N(i, ref2) = N(i, ref) - N(ref2, ref). Files of format 1 (GPS only: ``ref_prn`` and PRN keys)
+are read into the same form.
 """
 
 from __future__ import annotations
@@ -44,8 +46,13 @@ from pathlib import Path
 
 import numpy as np
 
-FORMAT = "compass-sim-truth/1"
+FORMAT = "compass-sim-truth/2"
+FORMATS_READ = ("compass-sim-truth/1", FORMAT)
 DD_CONVENTION = "N = (N_a^i - N_b^i) - (N_a^ref - N_b^ref); phi_dd = (e_i - e_ref).r/lambda + N"
+
+
+def _gps_key(prn) -> str:
+    return f"G{int(prn):02d}"
 
 
 def _deg(x: float) -> float:
@@ -74,7 +81,8 @@ def epoch_row(t_mono_ns: int, tr) -> dict:
             "week": int(tr.week), "tow_s": round(float(tr.tow_s), 9),
             "yaw_deg": yaw_deg(e[2]), "pitch_deg": _deg(e[1]), "roll_deg": _deg(e[0]),
             "baseline_enu_m": [round(float(x), 9) for x in tr.baseline_enu_m],
-            "ref_prn": tr.ref_prn, "dd_cycles": {str(k): int(v) for k, v in sorted(tr.dd_cycles.items())},
+            "refs": dict(sorted(tr.refs.items())),
+            "dd_cycles": {str(k): int(v) for k, v in sorted(tr.dd_cycles.items())},
             "half_dd": {str(k): float(v) for k, v in sorted(tr.half_dd.items())},
             "outage": dict(tr.outage), "n_sats": dict(tr.n_sats),
             "clock_s": {k: float(v) for k, v in tr.clock_s.items()},
@@ -90,12 +98,22 @@ class TruthEpoch:
     yaw_deg: float
     pitch_deg: float
     baseline_enu_m: np.ndarray
-    ref_prn: int | None
-    dd_cycles: dict[int, int]
-    half_dd: dict[int, float]
+    refs: dict[str, str]                 # system -> reference sv
+    dd_cycles: dict[str, int]            # sv -> N against its system's reference
+    half_dd: dict[str, float]
     outage: dict[str, bool]
     n_sats: dict[str, int]
-    slips: dict[str, list[int]]
+    slips: dict[str, list[str]]
+
+    def n_true(self, sv: str, ref: str) -> int | None:
+        """The true DD integer of ``sv`` against ``ref`` (same system), None if unknown."""
+        tref = self.refs.get(sv[0])
+
+        def n(q):
+            return 0 if q == tref else self.dd_cycles.get(q)
+
+        a, b = n(sv), n(ref)
+        return None if a is None or b is None else a - b
 
 
 @dataclass
@@ -140,15 +158,21 @@ def read_truth(path: str | Path) -> Truth:
                 att.append((row["yaw_deg"], row["pitch_deg"], row["roll_deg"]))
                 bias.append(row["gyro_bias_dps"])
             elif kind == "epoch":
+                if "ref_prn" in row:             # format 1: GPS PRNs
+                    refs = {} if row["ref_prn"] is None else {"G": f"G{row['ref_prn']:02d}"}
+                    key = _gps_key
+                    slips = {r: [_gps_key(p) for p in v] for r, v in row["slips"].items()}
+                else:
+                    refs, key, slips = row["refs"], str, row["slips"]
                 epochs.append(TruthEpoch(
                     row["t_mono_ns"], row["t_s"], row["week"], row["tow_s"], row["yaw_deg"],
-                    row["pitch_deg"], np.array(row["baseline_enu_m"]), row["ref_prn"],
-                    {int(k): v for k, v in row["dd_cycles"].items()},
-                    {int(k): v for k, v in row["half_dd"].items()},
-                    row["outage"], row["n_sats"], row["slips"]))
+                    row["pitch_deg"], np.array(row["baseline_enu_m"]), refs,
+                    {key(k): v for k, v in row["dd_cycles"].items()},
+                    {key(k): v for k, v in row["half_dd"].items()},
+                    row["outage"], row["n_sats"], slips))
             else:
                 raise ValueError(f"{path}:{n}: unknown row type {kind!r}")
-    if header is None or header.get("format") != FORMAT:
+    if header is None or header.get("format") not in FORMATS_READ:
         raise ValueError(f"{path}: not a {FORMAT} file (no header row)")
     return Truth(header, np.array(att_t, np.int64), np.array(att_s), np.array(att).reshape(-1, 3),
                  np.array(bias).reshape(-1, 3), epochs)

@@ -26,6 +26,7 @@ simulated device, whose answers (ACK/NAK, polled ephemerides; ``drivers.gnss.ubx
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import math
 from pathlib import Path
@@ -77,10 +78,15 @@ def build_trajectory(sc: Scenario) -> Trajectory:
 
 
 def broadcast_ephemerides(ephs, week: int, tow_s: float):
-    """Each ephemeris as a receiver decodes it from the air (values on the broadcast LSB grid),
-    so the simulated orbits are exactly the ones the daemon will compute from SFRBX or SNV."""
+    """Each GPS ephemeris as a receiver decodes it from the air (values on the LNAV LSB grid),
+    so the simulated orbits are exactly the ones the daemon will compute from SFRBX or SNV. The
+    other systems' ephemerides are used as the navigation file gives them (their broadcast grids
+    come with their SFRBX encoders, drivers/gnss/ubx)."""
     out = []
     for e in ephs:
+        if e.system != "G":
+            out.append(e)
+            continue
         wk = transmission_week(e.week, e.toe_s, tow_s)
         out.append(ephemeris_from_subframes(*subframes_from_ephemeris(e, wk), e.prn, tow_s, ref_week=wk))
     return out
@@ -96,7 +102,8 @@ class _Sky:
         return gps_time_add(self.week0, self.tow0, t_s)
 
     def ephemeris(self, prn: int, week: int, tow_s: float):
-        return self.con.ephemeris(prn, week, tow_s) if self.con is not None else None
+        """The GPS satellite ``prn``'s (the simulated receivers' interface names GPS PRNs)."""
+        return self.con.ephemeris(f"G{prn:02d}", week, tow_s) if self.con is not None else None
 
 
 def simulated_receivers(sc: Scenario, sky) -> dict[str, object]:
@@ -179,9 +186,9 @@ class _Generator:
         self.lat, self.lon, self.h = sc.site.llh()
         nav = sc.sky.nav_file
         nav_path = (scenario_dir / nav) if nav and not Path(nav).is_absolute() else (Path(nav) if nav else None)
-        raw = Constellation.from_file(nav_path)
+        raw = Constellation.from_file(nav_path, systems=sc.gnss.system_letters)
         self.con = Constellation(broadcast_ephemerides(raw.ephemerides, self.week0, self.tow0), raw.iono,
-                                 sc.sky.elevation_mask_deg, sc.sky.obstructions)
+                                 sc.sky.elevation_mask_deg, sc.sky.obstructions, sc.gnss.system_letters)
         self.traj = build_trajectory(sc)
         self.gnss = GnssSimulator(sc.gnss, self.con, self.traj, (self.lat, self.lon, self.h),
                                   self.week0, self.tow0, seed, sc.scenario.duration_s)
@@ -330,8 +337,8 @@ class _Generator:
             out.append(SimEvent(self._ns(eo.truth.t_s), TRUTH,
                                 truth_rows.encode_row(truth_rows.epoch_row(self._ns(eo.truth.t_s), eo.truth))))
             for r in "ab":
-                e = SimulatedEpoch(eo.truth.t_s, eo.truth.index / p.rate_hz, eo.t_out_s[r], eo.epochs[r],
-                                   eo.positions[r], eo.el_az_deg[r], eo.half_sub[r])
+                e = SimulatedEpoch(eo.truth.t_s, eo.truth.index / p.rate_hz, eo.t_out_s[r], _gps_only(eo.epochs[r]),
+                                   eo.positions[r], _gps_prns(eo.el_az_deg[r]), _gps_prns(eo.half_sub[r]))
                 for data in self.receivers[r].epoch_messages(e):
                     pending.append((e.t_ready_s, len(pending), r, data))
         for r in "ab":
@@ -350,6 +357,22 @@ class _Generator:
             out.append(SimEvent(self._ns(self.rx_ports[r].send(t_ready, data)), f"gnss_{r}", data))
             n += 1
         del self.gnss_pending[:n]
+
+
+# The simulated receivers (drivers.gnss.simulated) put GPS on the wire and name satellites by GPS
+# PRN; the encoders of Galileo, BeiDou and QZSS RAWX/SFRBX are the drivers' part. Until they are
+# there, the other systems' observations reach the daemon only in memory (analysis.ttff).
+
+def _gps_only(ep):
+    """The GPS part of a simulated epoch (what the receivers' byte streams carry)."""
+    if all(s.system == "G" for s in ep.sats):
+        return ep
+    return dataclasses.replace(ep, sats=tuple(s for s in ep.sats if s.system == "G"))
+
+
+def _gps_prns(by_sv: dict) -> dict:
+    """{"G05": x, "E11": y} -> {5: x}: a per-satellite table of the GPS satellites by PRN."""
+    return {int(sv[1:]): v for sv, v in by_sv.items() if sv[0] == "G"}
 
 
 def send_can_records(bus, data: bytes) -> int:

@@ -12,11 +12,12 @@ import math
 
 import numpy as np
 
-from core.constants import C_MPS, LAMBDA_L1_M
+from core.constants import C_MPS
 from core.gnss.dd import DdEpoch, dd_covariance
 from core.frames import GnssEpoch, SatObservation
 from core.geodesy import ecef_to_geodetic, enu_rotation, geodetic_to_ecef
 from core.gnss.orbit import sagnac_rotate, sat_state
+from core.gnss.signals import PREFERRED_SIGNALS, wavelength_m
 
 SITE_LLH = (math.radians(35.1347), math.radians(136.9776), 105.0)
 
@@ -46,25 +47,35 @@ def visible(ephs, week, t, pos, mask_deg=10.0):
     return out
 
 
+def _key(e, d):
+    """A dict keyed by GPS PRN (int) or by satellite ("E11"): the entry of ephemeris e."""
+    return e.sv if e.sv in d else (e.prn if e.system == "G" and e.prn in d else None)
+
+
 def epoch_of(rx_id, ephs, week, tag, pos, dt_rx, amb, noise=None, cn0=45.0, flags=None):
-    """One receiver epoch. ``amb``: prn -> integer ambiguity (cycles). ``noise``: (rng, sigma_pr_m,
-    sigma_cp_cyc) or None. ``flags``: prn -> dict of SatObservation overrides."""
+    """One receiver epoch (every system of ``ephs``, on its first preferred signal). ``amb``:
+    prn (GPS) or sv -> integer ambiguity (cycles). ``noise``: (rng, sigma_pr_m, sigma_cp_cyc) or
+    None. ``flags``: prn or sv -> dict of SatObservation overrides."""
     t_true = tag - dt_rx
     sats = []
     for e in ephs:
+        signal = PREFERRED_SIGNALS[e.system][0]
+        lam = wavelength_m(e.system, signal)
         pr, _ = obs_at(e, week, t_true, pos, dt_rx)
         h = 0.01
         pr1, _ = obs_at(e, week, t_true + h, pos, dt_rx)
         pr0, _ = obs_at(e, week, t_true - h, pos, dt_rx)
-        dop = -(pr1 - pr0) / (2 * h) / LAMBDA_L1_M
-        cp = pr / LAMBDA_L1_M + amb.get(e.prn, 0)
+        dop = -(pr1 - pr0) / (2 * h) / lam
+        k = _key(e, amb)
+        cp = pr / lam + (amb[k] if k is not None else 0)
         if noise is not None:
             rng, s_pr, s_cp = noise
             pr += rng.normal(0.0, s_pr)
             cp += rng.normal(0.0, s_cp)
-        kw = dict(prn=e.prn, pseudorange_m=pr, carrier_phase_cyc=cp, doppler_hz=dop, cn0_dbhz=cn0)
-        if flags and e.prn in flags:
-            kw.update(flags[e.prn])
+        kw = dict(prn=e.prn, system=e.system, signal=signal, pseudorange_m=pr, carrier_phase_cyc=cp,
+                  doppler_hz=dop, cn0_dbhz=cn0)
+        if flags and _key(e, flags) is not None:
+            kw.update(flags[_key(e, flags)])
         sats.append(SatObservation(**kw))
     return GnssEpoch(rx_id, week, tag, int(tag * 1e9), tuple(sats))
 
@@ -78,37 +89,68 @@ def pair(ephs, week, tag, r_enu, dt_a=-2.4e-4, dt_b=2.7e-4, amb_a=None, amb_b=No
     return ea, eb
 
 
+def sv_of(p) -> str:
+    """A GPS PRN (int) or a satellite name as the satellite name."""
+    return p if isinstance(p, str) else f"G{p:02d}"
+
+
+def _number(p) -> int:
+    return p if not isinstance(p, str) else int(p[1:]) + 40 * "GECJ".index(p[0])
+
+
 def los_at(prn, t):
     """A slowly moving unit line of sight per satellite (upper hemisphere)."""
+    prn = _number(prn)
     az = 0.7 * prn + 2e-4 * t * (1 + prn % 3)
     el = 0.25 + 0.09 * (prn % 11) + 1e-4 * t
     return np.array([math.sin(az) * math.cos(el), math.cos(az) * math.cos(el), math.sin(el)])
 
 
 def make_dd(t, prns, ref, r, amb_sd, rng, sp=0.004, sc=0.3, slip=(), ref_slip=False, prev_ref=None):
-    """DD epoch with SD noise drawn per satellite, so the DD noise has exactly dd_covariance."""
-    allp = list(prns) + [ref]
+    """DD epoch with SD noise drawn per satellite, so the DD noise has exactly dd_covariance.
+
+    ``prns``/``ref``: GPS PRNs (ints) or satellites ("E11"); ``ref`` a single reference, or a
+    dict group -> reference (one per system: then each satellite is differenced against its
+    system's reference). ``amb_sd``, ``slip``: keyed like ``prns``. ``ref_slip``: True (every
+    group) or a set of groups; ``prev_ref``: a reference or dict group -> previous reference."""
+    refs = {g: sv_of(m) for g, m in ref.items()} if isinstance(ref, dict) else {sv_of(ref)[0]: sv_of(ref)}
+    key = {sv_of(p): p for p in list(prns) + list(ref.values() if isinstance(ref, dict) else [ref])}
+    svs = tuple(sv_of(p) for p in prns)
+    row_ref = tuple(refs[q[0]] for q in svs)
+    allp = list(svs) + list(refs.values())
     los = {p: los_at(p, t) for p in allp}
     el = {p: math.asin(los[p][2]) for p in allp}
+    lam = {p: wavelength_m(p[0], PREFERRED_SIGNALS[p[0]][0]) for p in allp}
     var_p = {p: 2 * (sp / math.sin(el[p])) ** 2 for p in allp}
     var_c = {p: 2 * (sc / math.sin(el[p])) ** 2 for p in allp}
     sd_phase, sd_code = {}, {}
-    for p in sorted(allp):                              # draws keyed by PRN, not by role
-        sd_phase[p] = los[p] @ r / LAMBDA_L1_M + amb_sd[p] + rng.normal(0, math.sqrt(var_p[p]))
+    for p in sorted(allp, key=_number):                 # draws keyed by PRN, not by role
+        sd_phase[p] = los[p] @ r / lam[p] + amb_sd[key[p]] + rng.normal(0, math.sqrt(var_p[p]))
         sd_code[p] = los[p] @ r + rng.normal(0, math.sqrt(var_c[p]))
-    n = len(prns)
+    n = len(svs)
+    if ref_slip is True:
+        ref_slip = set(refs)
+    prev = ({} if prev_ref is None else {g: sv_of(m) for g, m in prev_ref.items()} if isinstance(prev_ref, dict)
+            else {sv_of(prev_ref)[0]: sv_of(prev_ref)})
     return DdEpoch(
-        week=2320, tow_s=t, t_gps_s=t, ref_prn=ref, prev_ref_prn=prev_ref, prns=tuple(prns),
-        phase_cyc=np.array([sd_phase[p] - sd_phase[ref] for p in prns]),
-        code_m=np.array([sd_code[p] - sd_code[ref] for p in prns]),
-        h_cyc_per_m=np.array([(los[p] - los[ref]) / LAMBDA_L1_M for p in prns]),
-        cov_phase_cyc2=dd_covariance(np.array([var_p[p] for p in prns]), var_p[ref]),
-        cov_code_m2=dd_covariance(np.array([var_c[p] for p in prns]), var_c[ref]),
-        slip=np.array([p in slip for p in prns], dtype=bool), ref_slip=ref_slip,
-        el_rad=np.array([el[p] for p in prns]), az_rad=np.zeros(n), ref_el_rad=el[ref],
-        los_enu=np.array([los[p] for p in prns]), ref_los_enu=los[ref], master_ecef_m=np.zeros(3),
+        week=2320, tow_s=t, t_gps_s=t, refs=refs, prev_refs=prev, ref_slips=frozenset(ref_slip or ()),
+        svs=svs, row_ref=row_ref, wavelength_m=np.array([lam[q] for q in svs]),
+        phase_cyc=np.array([sd_phase[q] - sd_phase[m] for q, m in zip(svs, row_ref)]),
+        code_m=np.array([sd_code[q] - sd_code[m] for q, m in zip(svs, row_ref)]),
+        h_cyc_per_m=np.array([(los[q] - los[m]) / lam[q] for q, m in zip(svs, row_ref)]).reshape(n, 3),
+        cov_phase_cyc2=dd_covariance(np.array([var_p[q] for q in svs]), np.array([var_p[m] for m in row_ref]),
+                                     row_ref),
+        cov_code_m2=dd_covariance(np.array([var_c[q] for q in svs]), np.array([var_c[m] for m in row_ref]),
+                                  row_ref),
+        slip=np.array([key[q] in slip for q in svs], dtype=bool),
+        el_rad=np.array([el[q] for q in svs]), az_rad=np.zeros(n),
+        los_enu=np.array([los[q] for q in svs]).reshape(n, 3), ref_el_rad={m: el[m] for m in refs.values()},
+        ref_los_enu={m: los[m] for m in refs.values()}, master_ecef_m=np.zeros(3),
         lat_rad=0.6, lon_rad=2.4, clock_a_s=0.0, clock_b_s=0.0, align_s=0.0)
 
 
 def true_dd_amb(dd, amb_sd):
-    return np.array([amb_sd[p] - amb_sd[dd.ref_prn] for p in dd.prns])
+    """The DD integers of ``dd`` from SD integers keyed by GPS PRN or by satellite."""
+    def n(sv):
+        return amb_sd[sv] if sv in amb_sd else amb_sd[int(sv[1:])]
+    return np.array([n(q) - n(m) for q, m in zip(dd.svs, dd.row_ref)])

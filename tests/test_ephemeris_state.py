@@ -39,8 +39,8 @@ def test_fusion_saves_and_restores_the_ephemerides():
     assert f2.counters["ephemerides_restored_stale"] == 1       # outside its fit interval
     store1 = f1.link.engine.front.store
     for e in ephs:
-        assert store2.select(e.prn, week, tow) == dataclasses.replace(store1.select(e.prn, week, tow), t_rx_ns=0)
-    assert store2.select(31, week, tow) is None
+        assert store2.select(e.sv, week, tow) == dataclasses.replace(store1.select(e.sv, week, tow), t_rx_ns=0)
+    assert store2.select("G31", week, tow) is None
     # the restored ones are saved again, and bad entries are reported, never raised
     assert len(f2.persistent_state()["ephemerides"]) == len(ephs)
     good = state["ephemerides"][1]

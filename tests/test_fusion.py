@@ -67,8 +67,8 @@ def test_fusion_on_the_simulated_tripod_turned_by_hand():
     assert len(fixed) >= len(fixes) - 2 and fixed[0].search_s == 0.0
     for e in fixed:
         tr = epochs[round(e.t_gps_s)]
-        n_true = {int(q): n for q, n in tr["dd_cycles"].items()} | {tr["ref_prn"]: 0}
-        assert e.candidate == tuple(n_true[q] - n_true[e.ref_prn] for q in e.prns)
+        n_true = dict(tr["dd_cycles"]) | {ref: 0 for ref in tr["refs"].values()}
+        assert e.candidate == tuple(n_true[q] - n_true[e.refs[q[0]]] for q in e.svs)
         assert np.linalg.norm(np.array(e.baseline_enu_m) - np.array(tr["baseline_enu_m"])) < 0.25 * 0.19
     pay = fix_payload(fixed[-1])
     json.dumps(pay)

@@ -19,6 +19,7 @@ from core.params import ParamError
 from gnss_synth import make_dd, true_dd_amb
 from service.config import ConfigError, from_dict
 from service.payloads import fix_payload
+from service.payloads import fix_payload
 
 D = math.pi / 180.0
 PRNS = (3, 7, 11, 16, 24, 29)
@@ -127,7 +128,7 @@ def test_reference_change_carries_the_integers():
     # reference 20 -> 16; 20 becomes an ordinary DD
     prns2 = tuple(sorted(set(PRNS) - {16} | {20}))
     for k, dd in enumerate(epochs(3, rng, amb, prns=prns2, ref=16, t0=3.0)):
-        ev = f.update(dataclasses.replace(dd, prev_ref_prn=20 if k == 0 else None), hint())
+        ev = f.update(dataclasses.replace(dd, prev_refs={"G": "G20"} if k == 0 else {}), hint())
         assert ev.fixed and ev.nodes == 0 and not ev.integrity             # no new search
         assert ev.candidate == tuple(true_dd_amb(dd, amb))
 
@@ -141,7 +142,7 @@ def test_flagged_slip_is_fixed_again_from_the_known_baseline():
     amb2 = {**amb, 11: amb[11] + 7}
     dd = make_dd(3.0, PRNS, REF, R_TRUE, amb2, rng, slip=(11,))
     ev = f.update(dd, hint())
-    assert ev.fixed and ev.dropped == (11,) and ev.refixed == (11,) and ev.nodes == 0
+    assert ev.fixed and ev.dropped == ("G11",) and ev.refixed == ("G11",) and ev.nodes == 0
     assert ev.candidate == tuple(true_dd_amb(dd, amb2))
     assert ev.n_fixed == len(PRNS)
 
@@ -155,7 +156,7 @@ def test_rising_satellite_is_fixed_from_the_baseline():
     prns2 = tuple(sorted(PRNS + (5,)))
     dd = make_dd(2.0, prns2, REF, R_TRUE, amb, rng, slip=(5,))
     ev = f.update(dd, hint())
-    assert ev.fixed and ev.refixed == (5,) and ev.candidate == tuple(true_dd_amb(dd, amb))
+    assert ev.fixed and ev.refixed == ("G05",) and ev.candidate == tuple(true_dd_amb(dd, amb))
 
 
 def test_unflagged_slip_is_caught_by_the_residuals():
@@ -167,7 +168,7 @@ def test_unflagged_slip_is_caught_by_the_residuals():
     amb2 = {**amb, 24: amb[24] - 1}                   # one cycle, the receivers say nothing
     dd = make_dd(3.0, PRNS, REF, R_TRUE, amb2, rng)
     ev = f.update(dd, hint())
-    assert ev.fixed and 24 in ev.dropped and ev.refixed == (24,)
+    assert ev.fixed and "G24" in ev.dropped and ev.refixed == ("G24",)
     assert ev.candidate == tuple(true_dd_amb(dd, amb2))
 
 
@@ -207,3 +208,68 @@ def test_attitude_gate_against_a_gnss_aided_inertial_yaw():
     assert ("yaw_gate" in {k for k, _ in ev.integrity})
     assert not any(k == "yaw_gate" for k, _ in
                    GnssFixer(FusionParams()).update(dd[1], hint(yaw=YAW + 5 * D, sigma=0.5 * D, aided=True)).integrity)
+
+
+# ---- several systems ------------------------------------------------------------------------------
+
+MULTI = ("G03", "G07", "G16", "E04", "E11", "E27", "C06", "C09", "C21", "J02")
+MULTI_REFS = {"G": "G20", "E": "E19", "C": "C23", "J": "J03"}
+
+
+def amb_multi():
+    return {q: (k * 37) % 41 - 20 for k, q in enumerate(MULTI + tuple(MULTI_REFS.values()) + ("E33",))}
+
+
+def test_several_systems_fix_at_the_first_epoch_with_their_own_wavelengths():
+    """GPS, Galileo, BeiDou (B1I, 0.192 m) and QZSS rows, each against its system's reference,
+    one search over all of them: the true integers at the first epoch."""
+    rng = np.random.default_rng(11)
+    amb = amb_multi()
+    for k in range(10):
+        dd = make_dd(float(k), MULTI, MULTI_REFS, R_TRUE, amb, rng)
+        ev = GnssFixer(FusionParams()).update(dd, hint())
+        assert ev.fixed and ev.candidate == tuple(true_dd_amb(dd, amb))
+        assert ev.n_sats == len(MULTI) + 4 and ev.satellites_by_system == {"C": 4, "E": 4, "G": 4, "J": 2}
+        assert np.linalg.norm(np.array(ev.baseline_enu_m) - R_TRUE) < 0.01
+        pl = fix_payload(ev)
+        assert pl["satellites_by_system"] == {"beidou": 4, "galileo": 4, "gps": 4, "qzss": 2}
+        assert pl["refs"] == MULTI_REFS and pl["svs"] == list(MULTI)
+
+
+def test_reference_change_and_slip_within_one_system():
+    """Galileo's reference moves E19 -> E04: the Galileo integers are carried (no search), the
+    others untouched. Then the BeiDou reference slips: only BeiDou's integers are dropped and fixed
+    again from the baseline held by the others; the fix goes on."""
+    rng = np.random.default_rng(12)
+    amb = amb_multi()
+    f = GnssFixer(FusionParams())
+    for k in range(3):
+        assert f.update(make_dd(float(k), MULTI, MULTI_REFS, R_TRUE, amb, rng), hint()).fixed
+    refs2 = dict(MULTI_REFS, E="E04")
+    rows2 = tuple(sorted(set(MULTI) - {"E04"} | {"E19"}))
+    dd = make_dd(3.0, rows2, refs2, R_TRUE, amb, rng, prev_ref={"E": "E19"})
+    ev = f.update(dd, hint())
+    assert ev.fixed and ev.nodes == 0 and not ev.refixed and ev.candidate == tuple(true_dd_amb(dd, amb))
+    amb3 = {**amb, "C23": amb["C23"] + 5}                              # the BeiDou reference slipped
+    dd = make_dd(4.0, rows2, refs2, R_TRUE, amb3, rng, ref_slip={"C"})
+    ev = f.update(dd, hint())
+    assert ev.fixed and set(ev.refixed) == {"C06", "C09", "C21"} and f.counts.get("fix_lost", 0) == 0
+    assert ev.candidate == tuple(true_dd_amb(dd, amb3))
+    # a new Galileo reference that had no integer (E33 rises as the highest): Galileo refixed
+    refs4 = dict(refs2, E="E33")
+    rows4 = tuple(sorted(set(rows2) | {"E04"}))
+    dd = make_dd(5.0, rows4, refs4, R_TRUE, amb3, rng, slip=())
+    ev = f.update(dd, hint())
+    assert ev.fixed and {q for q in ev.refixed} == {"E04", "E11", "E19", "E27"}
+    assert ev.candidate == tuple(true_dd_amb(dd, amb3))
+
+
+def test_losing_every_group_loses_the_fix_as_with_one_system():
+    """GPS alone: a reference slip still loses the fix with the old reason and a new search."""
+    rng = np.random.default_rng(13)
+    f = GnssFixer(FusionParams())
+    for dd in epochs(2, rng):
+        assert f.update(dd, hint()).fixed
+    ev = f.update(make_dd(2.0, PRNS, REF, R_TRUE, amb0(), rng, ref_slip=True), hint())
+    assert ("continuity", "reference satellite G20 slipped") in ev.integrity
+    assert f.counts["fix_lost"] == 1

@@ -65,13 +65,17 @@ def test_inertial_estimator_yaw_a_hair_below_360_is_published_as_0():
 
 
 def test_fix_payload_windows_and_integrity():
-    ev = FixEvent(123, 2320, 116400.25, state="float", n_sats=7, ref_prn=13, prns=(5, 7),
+    ev = FixEvent(123, 2320, 116400.25, state="float", n_sats=7, refs={"G": "G13", "C": "C38"},
+                  svs=("G05", "C06"), satellites_by_system={"G": 4, "C": 3}, tracked_by_system={"G": 4, "C": 3, "R": 1},
                   constraints="length+pitch+yaw",
                   windows={"length_m": 0.2, "dlength_m": 0.05, "pitch_rad": -2 * D, "dpitch_rad": 15 * D,
                            "yaw_rad": -1e-6, "dyaw_rad": math.pi / 2},
                   baseline_enu_m=(0.1234567, 0.2, NAN), integrity=[("length", "25 % long")])
     p = fix_payload(ev)
-    assert (p["schema"], p["version"]) == ("compass.fix", 1)
+    assert (p["schema"], p["version"]) == ("compass.fix", 2)
+    assert p["satellites_by_system"] == {"gps": 4, "beidou": 3}
+    assert p["tracked_by_system"] == {"gps": 4, "beidou": 3, "glonass": 1}
+    assert p["refs"] == {"G": "G13", "C": "C38"} and p["svs"] == ["G05", "C06"]
     assert p["windows"] == {"length_m": 0.2, "dlength_m": 0.05, "pitch0_deg": -2.0, "dpitch_deg": 15.0,
                             "yaw0_deg": 0.0, "dyaw_deg": 90.0}
     assert p["baseline_enu_m"] == [0.123457, 0.2, None] and p["ratio"] is None

@@ -29,7 +29,9 @@ def _sample(**kw):
 
 
 def _fix():
-    return FixEvent(10, 2320, 116400.0, state="fixed", accepted=True, n_sats=7, ref_prn=13, prns=(5, 7),
+    return FixEvent(10, 2320, 116400.0, state="fixed", accepted=True, n_sats=7, refs={"G": "G13", "E": "E04"},
+                    svs=("G05", "G07", "E11"), satellites_by_system={"G": 4, "E": 3},
+                    tracked_by_system={"G": 4, "E": 3, "R": 2},
                     constraints="length+pitch+yaw",
                     windows={"length_m": 0.2, "dlength_m": 0.05, "pitch_rad": 0.0, "dpitch_rad": 0.26,
                              "yaw_rad": 1.0, "dyaw_rad": 0.52},
@@ -116,7 +118,8 @@ def _status():
     ("attitude", lambda p: p.update(gyro_bias_dps=[0.1, "x", None]), "attitude.gyro_bias_dps[1]"),
     ("fix", lambda p: p["windows"].update(yaw0=1.0), "fix.windows.yaw0: not documented"),
     ("fix", lambda p: p["integrity"].append({"flag": "length"}), "fix.integrity[1].reason: missing"),
-    ("fix", lambda p: p.update(prns=[5, None]), "fix.prns[1]: None is not integer"),
+    ("fix", lambda p: p.update(svs=["G05", None]), "fix.svs[1]: None is not string"),
+    ("fix", lambda p: p["satellites_by_system"].update(gps="9"), "fix.satellites_by_system.gps: '9' is not integer"),
     ("status", lambda p: p["ports"]["imu"].update(frames="9"), "status.ports.imu.frames: '9' is not integer"),
     ("status", lambda p: p["ports"]["imu"].pop("state"), "status.ports.imu.state: missing"),
     ("status", lambda p: p["ports"]["imu"]["decoder"]["alarms_active"].update(gyro_x=[1]),

@@ -21,7 +21,7 @@ LENGTH_M = 0.9902
 YAW_DEG = 193.03
 # Undifferenced zenith sigmas fitted to this pair (DD residuals against the truth baseline,
 # sigma(el) = sigma / sin(el)); see docs/gnss-core.md.
-PAIR_PARAMS = DdParams(sigma_phase_cyc=0.003, sigma_code_m=0.12)
+PAIR_PARAMS = DdParams(sigma_phase_cyc=0.003, sigma_code_m=0.12, systems=("gps",))
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +36,7 @@ def dds():
 
 
 def test_dd_structure(dds):
-    assert {d.ref_prn for d in dds} == {13}                        # highest satellite, kept
+    assert {d.refs["G"] for d in dds} == {"G13"} and all(len(d.refs) == 1 for d in dds)  # highest, kept
     assert all(d.n == 8 for d in dds)
     assert dds[0].slip.all() and not any(d.slip.any() for d in dds[1:])   # no false slips
     # the receivers sample 0.51..0.54 ms apart (unsteered clocks): Doppler alignment is needed

@@ -31,7 +31,12 @@ def test_septentrio_pair_structure(base):
         assert len(obs.epochs) == 301 and sum(obs.rejected.values()) == 0
         assert obs.epochs[0].tow_s == 116400.0 and obs.epochs[-1].tow_s == 116700.0
         assert all(e.gps_week == 2320 for e in obs.epochs)
-        assert all(11 <= len(e.sats) <= 12 for e in obs.epochs)
+        assert all(11 <= e.count_by_system()["G"] <= 12 for e in obs.epochs)
+        n = np.array([[e.count_by_system().get(s, 0) for s in "GECJR"] for e in obs.epochs])
+        assert n.min(axis=0).tolist() >= [11, 8, 20, 3, 5] and n.sum(axis=1).min() >= 50
+        assert obs.signals == {"G": ("1C",), "E": ("1C",), "C": ("2I",), "J": ("1C",), "R": ("1C",)}
+        assert all({(s.system, s.signal) for s in e.sats} <= {("G", "1C"), ("E", "1C"), ("C", "2I"), ("J", "1C"),
+                                                            ("R", "1C")} for e in obs.epochs)
         assert np.all(np.diff([e.t_rx_ns for e in obs.epochs]) == 1_000_000_000)
     assert base.approx_ecef_m == (-3817680.727, 3562839.5216, 3650159.2407)
     assert {e.receiver_id for e in base.epochs} == {"a"}
@@ -49,12 +54,13 @@ def test_values_equal_georinex(base):
     svs = list(ds.sv.values)
     n = 0
     for k, ep in enumerate(base.epochs):
-        seen = {f"G{s.prn:02d}" for s in ep.sats}
+        gps = [s for s in ep.sats if s.system == "G"]
+        seen = {s.sv for s in gps}
         want = {sv for sv in svs if any(np.isfinite(ds[v].values[k, svs.index(sv)])
                                         for v in ("C1C", "L1C", "D1C", "S1C"))}
         assert seen == want
-        for s in ep.sats:
-            j = svs.index(f"G{s.prn:02d}")
+        for s in gps:
+            j = svs.index(s.sv)
             for var, mine in (("C1C", s.pseudorange_m), ("L1C", s.carrier_phase_cyc),
                               ("D1C", s.doppler_hz), ("S1C", s.cn0_dbhz)):
                 ref = ds[var].values[k, j]
@@ -63,24 +69,93 @@ def test_values_equal_georinex(base):
     assert n > 4 * 3000
 
 
+@pytest.mark.filterwarnings("ignore::FutureWarning")
+def test_every_system_equals_georinex(base, tmp_path):
+    """Galileo E1C, BeiDou B1I (C2I), QZSS L1C and GLONASS L1C of the first 30 epochs (a copy of
+    the file cut after them: georinex takes ~10 s of CPU for the whole file) value for value."""
+    gr = pytest.importorskip("georinex")
+    lines = open(SEPT + "base.obs").read().splitlines(keepends=True)
+    starts = [i for i, ln in enumerate(lines) if ln.startswith(">")]
+    cut = tmp_path / "base30.obs"
+    cut.write_text("".join(lines[:starts[30]]))
+    ds = gr.load(cut, use=["E", "C", "J", "R"], meas=["C1C", "L1C", "D1C", "S1C", "C2I", "L2I", "D2I", "S2I"])
+    svs = list(ds.sv.values)
+    n = 0
+    for k, ep in enumerate(base.epochs[:30]):
+        others = [s for s in ep.sats if s.system != "G"]
+        band = {"C": "2I"}
+        want = {sv for sv in svs if any(np.isfinite(ds[t + band.get(sv[0], "1C")].values[k, svs.index(sv)])
+                                        for t in "CLDS")}
+        assert {s.sv for s in others} == want
+        for s in others:
+            j = svs.index(s.sv)
+            for t, mine in (("C", s.pseudorange_m), ("L", s.carrier_phase_cyc), ("D", s.doppler_hz),
+                            ("S", s.cn0_dbhz)):
+                ref = ds[t + s.signal].values[k, j]
+                assert (math.isnan(mine) and math.isnan(ref)) or mine == ref, (s.sv, t)
+                n += 1
+    assert n > 4 * 30 * 35
+    assert base.glonass_k == {1: 1, 2: -4, 3: 5, 11: 0, 12: -1, 13: -2, 17: 4, 18: -3, 24: 2}
+    r01 = base.epochs[0].sat("R01")
+    assert r01.glonass_k == 1 and r01.signal == "1C"
+
+
+def test_beidou_b1i_of_rinex_3_02_is_read_as_2i(tmp_path):
+    """RINEX 3.02 names B1I C1I/L1I; 3.01 and 3.03+ C2I/L2I: one signal code, "2I", either way."""
+    head = (_h("     3.02           OBSERVATION DATA    M", "RINEX VERSION / TYPE")
+            + _h("C    2 C1I L1I", "SYS / # / OBS TYPES") + _h("E    4 C1X L1X C1C L1C", "SYS / # / OBS TYPES")
+            + _h("", "END OF HEADER"))
+    body = _epoch3(0, ["C06" + _obs_field(3.9e7) + _obs_field(2.0e8) + "\n",
+                       "E11" + _obs_field(2.4e7) + _obs_field(1.3e8) + _obs_field(2.4e7 + 1) + _obs_field(1.3e8 + 1)
+                       + "\n",
+                       "E12" + _obs_field(2.4e7) + _obs_field(1.3e8) + " " * 32 + "\n"])
+    p = tmp_path / "t302.obs"
+    p.write_text(head + body)
+    obs = read_obs(p)
+    c06, e11, e12 = obs.epochs[0].sats
+    assert (c06.sv, c06.signal, c06.carrier_phase_cyc) == ("C06", "2I", 2.0e8)
+    assert (e11.signal, e11.carrier_phase_cyc) == ("1C", 1.3e8 + 1)                   # E1C preferred
+    assert (e12.signal, e12.carrier_phase_cyc) == ("1X", 1.3e8)                       # E1C blank here
+    assert obs.signals == {"C": ("2I",), "E": ("1C", "1X")}
+
+
 def test_nav_equals_cssrlib():
-    from cssrlib.gnss import Nav
+    """Every GPS, Galileo (I/NAV), BeiDou and QZSS record of the mixed file field by field
+    against cssrlib's reader; times in GPS time (cssrlib keeps BeiDou's toe in BDT, week
+    and seconds: 14 s and 1356 weeks apart); GLONASS records and Galileo F/NAV are skipped
+    and counted."""
+    from cssrlib.gnss import Nav, sat2id, time2gpst
     from cssrlib.rinex import rnxdec
     nav = read_nav(SEPT + "base.nav")
-    ref = {e.sat: e for e in rnxdec().decode_nav(SEPT + "base.nav", Nav()).eph if e.sat <= 32}
-    assert nav.rejected == 0 and len(nav.ephemerides) == 13 == len(ref)
-    for e in nav.ephemerides:
-        r = ref[e.prn]
+    theirs = rnxdec().decode_nav(SEPT + "base.nav", Nav()).eph
+    assert nav.rejected == 0 and nav.skipped == {"R": 19, "E F/NAV": 28}
+    counts = {s: sum(e.system == s for e in nav.ephemerides) for s in "GECJ"}
+    assert counts == {"G": 13, "E": 39, "C": 32, "J": 3}
+    # the same records in file order (some Galileo ones repeat IODnav and toe with other BGDs)
+    theirs = [x for x in theirs if sat2id(x.sat)[0] in "GCJ" or (sat2id(x.sat)[0] == "E" and x.code & 0b101)]
+    assert len(theirs) == len(nav.ephemerides)
+    for e, r in zip(nav.ephemerides, theirs):
+        assert sat2id(r.sat) == e.sv and r.iode == e.iode and tuple(time2gpst(r.toe)) == (e.week, e.toe_s)
+        week_c, toc_c = time2gpst(r.toc)
         pairs = [(e.af0_s, r.af0), (e.af1_sps, r.af1), (e.af2_sps2, r.af2), (e.crs_m, r.crs),
                  (e.delta_n_rps, r.deln), (e.m0_rad, r.M0), (e.cuc_rad, r.cuc), (e.e, r.e),
-                 (e.cus_rad, r.cus), (e.sqrt_a_sqrtm ** 2, r.A), (e.toe_s, r.toes), (e.cic_rad, r.cic),
+                 (e.cus_rad, r.cus), (e.sqrt_a_sqrtm ** 2, r.A), (e.cic_rad, r.cic),
                  (e.omega0_rad, r.OMG0), (e.cis_rad, r.cis), (e.i0_rad, r.i0), (e.crc_m, r.crc),
                  (e.omega_rad, r.omg), (e.omega_dot_rps, r.OMGd), (e.idot_rps, r.idot),
-                 (e.week, r.week), (e.health, r.svh), (e.tgd_s, r.tgd), (e.iode, r.iode), (e.iodc, r.iodc)]
-        for mine, theirs in pairs:
-            assert mine == pytest.approx(theirs, rel=1e-12, abs=0)
-    g15 = next(e for e in nav.ephemerides if e.prn == 15)
+                 (e.tgd_s, r.tgd), (e.toc_s, toc_c + (week_c - e.week) * 604800.0)]
+        if e.system in "GJ":
+            pairs += [(e.week, r.week), (e.toe_s, r.toes), (e.iodc, r.iodc)]
+        if e.system == "E":
+            pairs += [(e.tgd2_s, r.tgd_b), (e.week, r.week), (e.toe_s, r.toes), (e.iodc, e.iode)]
+        if e.system == "C":
+            pairs += [(e.tgd2_s, r.tgd_b), (e.iodc, r.iodc), (e.toe_s, r.toes + 14.0), (e.week, r.week + 1356)]
+        pairs.append((e.health & 0xEE if e.system == "J" else e.health, r.svh))
+        for mine, ref in pairs:
+            assert mine == pytest.approx(ref, rel=1e-12, abs=0), e.sv
+    g15 = next(e for e in nav.ephemerides if e.sv == "G15")
     assert g15.toc_s == 122400.0 - 16.0                     # toc 09:59:44 in the file
+    c01 = next(e for e in nav.ephemerides if e.sv == "C01")
+    assert (c01.week, c01.toe_s, c01.toc_s) == (2320, 115214.0, 115214.0)   # 08:00 BDT = 08:00:14 GPST
     assert nav.iono.alpha == (1.8626e-08, 2.2352e-08, -1.1921e-07, -5.9605e-08)
     assert nav.iono.beta == (1.2902e05, 1.6384e05, -1.9661e05, -2.6214e05)
 
@@ -169,8 +244,9 @@ def test_rinex3_lli_and_events(tmp_path):
     p = tmp_path / "t.obs"
     p.write_text(OBS3_HEADER + body)
     obs = read_obs(p)
-    assert [len(e.sats) for e in obs.epochs] == [3, 1] and obs.rejected["event"] == 1
-    g1, g2, g3 = obs.epochs[0].sats
+    assert [len(e.sats) for e in obs.epochs] == [4, 1] and obs.rejected["event"] == 1
+    g1, g2, g3, e1 = obs.epochs[0].sats
+    assert e1.sv == "E01" and e1.signal == "1C" and e1.pseudorange_m == 2.3e7
     assert g1.slip and g1.half_cycle_resolved
     assert not g2.slip and not g2.half_cycle_resolved
     assert g3.slip and not g3.half_cycle_resolved

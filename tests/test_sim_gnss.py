@@ -35,9 +35,14 @@ def _dd_series(gen, n_epochs):
         if dd is None:
             continue
         tr = eo.truth
-        ref_n = 0 if dd.ref_prn == tr.ref_prn else tr.dd_cycles[dd.ref_prn]
-        n = np.array([(0 if p == tr.ref_prn else tr.dd_cycles[p]) - ref_n for p in dd.prns], float)
+        n = np.array([truth_n(tr, q, m) for q, m in zip(dd.svs, dd.row_ref)], float)
         yield dd, eo, n
+
+
+def truth_n(tr, sv, ref):
+    """The true DD integer of sv against ref from the simulator's truth (its own references)."""
+    n = tr.dd_cycles
+    return (0 if sv == tr.refs[sv[0]] else n[sv]) - (0 if ref == tr.refs[ref[0]] else n[ref])
 
 
 def test_dd_phase_minus_truth_baseline_is_integer_plus_noise():
@@ -88,9 +93,9 @@ def test_multipath_is_gauss_markov_with_the_configured_time_constant():
         eo = gen.gnss.epoch(k)
         for r in "ab":
             for s in eo.epochs[r].sats:
-                el = math.radians(eo.el_az_deg[r][s.prn][0])
+                el = math.radians(eo.el_az_deg[r][s.sv][0])
                 cmc = s.pseudorange_m - LAMBDA_L1_M * s.carrier_phase_cyc
-                series.setdefault((r, s.prn), []).append((k, cmc * math.sin(el) / sigma))
+                series.setdefault((r, s.sv), []).append((k, cmc * math.sin(el) / sigma))
     num = den = 0.0
     var = []
     for pts in series.values():
@@ -113,10 +118,11 @@ def test_phase_noise_matches_the_reported_sigmas():
     gen = _gen(duration_s=300.0, noise={"iono_scale": 0.0, "multipath_phase_mm": 0.0, "multipath_code_m": 0.0})
     z = []
     for dd, eo, n in _dd_series(gen, 301):
-        sd = {r: {s.prn: s.cp_std_cyc for s in eo.epochs[r].sats} for r in "ab"}
-        var_ref = sd["a"][dd.ref_prn] ** 2 + sd["b"][dd.ref_prn] ** 2
+        sd = {r: {s.sv: s.cp_std_cyc for s in eo.epochs[r].sats} for r in "ab"}
+        ref = dd.refs["G"]
+        var_ref = sd["a"][ref] ** 2 + sd["b"][ref] ** 2
         res = dd.phase_cyc - dd.h_cyc_per_m @ eo.truth.baseline_enu_m - n
-        for i, p in enumerate(dd.prns):
+        for i, p in enumerate(dd.svs):
             z.append(res[i] / math.sqrt(sd["a"][p] ** 2 + sd["b"][p] ** 2 + var_ref))
     z = np.array(z)
     # DDs of one epoch share the reference satellite (correlation 1/2 at equal sigmas): the
@@ -128,17 +134,17 @@ def test_scripted_slip_changes_the_truth_integer_and_restarts_lock():
     gen = _gen(slips=[{"t_s": 10.5, "receiver": "b", "prn": 18, "cycles": 7}])
     rows = [gen.gnss.epoch(k) for k in range(15)]
     before, after = rows[10], rows[11]
-    ref = before.truth.ref_prn
-    assert ref != 18 and after.truth.ref_prn == ref
-    assert after.truth.dd_cycles[18] - before.truth.dd_cycles[18] == -7       # N_b grew by 7
-    assert after.truth.slips["b"] == [18]
-    lt = {s.prn: s.lock_time_s for s in after.epochs["b"].sats}
-    assert lt[18] < 0.01 and min(v for p, v in lt.items() if p != 18) > 50.0
+    ref = before.truth.refs["G"]
+    assert ref != "G18" and after.truth.refs == {"G": ref}
+    assert after.truth.dd_cycles["G18"] - before.truth.dd_cycles["G18"] == -7       # N_b grew by 7
+    assert after.truth.slips["b"] == ["G18"]
+    lt = {s.sv: s.lock_time_s for s in after.epochs["b"].sats}
+    assert lt["G18"] < 0.01 and min(v for p, v in lt.items() if p != "G18") > 50.0
     # the phase really jumped by 7 cycles (beyond the noise)
-    def sd(eo, prn):
-        return {s.prn: s.carrier_phase_cyc for s in eo.epochs["a"].sats}[prn] - \
-            {s.prn: s.carrier_phase_cyc for s in eo.epochs["b"].sats}[prn]
-    jump = (sd(after, 18) - sd(after, ref)) - (sd(before, 18) - sd(before, ref))
+    def sd(eo, sv):
+        return {s.sv: s.carrier_phase_cyc for s in eo.epochs["a"].sats}[sv] - \
+            {s.sv: s.carrier_phase_cyc for s in eo.epochs["b"].sats}[sv]
+    jump = (sd(after, "G18") - sd(after, ref)) - (sd(before, "G18") - sd(before, ref))
     assert abs(jump + 7) < 0.2
 
 
@@ -150,7 +156,7 @@ def test_outage_and_single_signal_loss():
     for k in range(5, 8):
         assert rows[k].truth.outage == {"a": True, "b": True}
         assert not rows[k].epochs["a"].sats and not rows[k].epochs["b"].sats
-        assert rows[k].truth.ref_prn is None
+        assert rows[k].truth.refs == {}
     assert rows[8].truth.outage == {"a": True, "b": True}                    # reacquisition takes 2 s
     assert rows[10].truth.n_sats["a"] > 4
     assert all(5 not in [s.prn for s in rows[k].epochs["a"].sats] for k in range(12, 22))
@@ -163,17 +169,17 @@ def test_half_cycle_ambiguity_until_resolved():
     gen = _gen(half_cycle_probability=1.0, half_cycle_resolve_s=4.0, acquisition_s=0.0,
                losses=[{"t_start_s": 3.0, "t_end_s": 4.0, "prns": [18], "receivers": "a"}])
     rows = [gen.gnss.epoch(k) for k in range(12)]
-    s4 = {s.prn: s for s in rows[4].epochs["a"].sats}[18]
-    assert not s4.half_cycle_resolved and rows[4].truth.half_dd.get(18) == 0.5
-    s9 = {s.prn: s for s in rows[9].epochs["a"].sats}[18]
-    assert s9.half_cycle_resolved and 18 not in rows[9].truth.half_dd
-    assert rows[9].half_sub["a"][18]                                          # u-blox subHalfCyc
+    s4 = {s.sv: s for s in rows[4].epochs["a"].sats}["G18"]
+    assert not s4.half_cycle_resolved and rows[4].truth.half_dd.get("G18") == 0.5
+    s9 = {s.sv: s for s in rows[9].epochs["a"].sats}["G18"]
+    assert s9.half_cycle_resolved and "G18" not in rows[9].truth.half_dd
+    assert rows[9].half_sub["a"]["G18"]                                       # u-blox subHalfCyc
     # the phase carried the half cycle and lost it at resolution
     def sd18(eo):
-        a = {s.prn: s.carrier_phase_cyc for s in eo.epochs["a"].sats}
-        b = {s.prn: s.carrier_phase_cyc for s in eo.epochs["b"].sats}
-        ref = eo.truth.ref_prn
-        return (a[18] - b[18]) - (a[ref] - b[ref])
+        a = {s.sv: s.carrier_phase_cyc for s in eo.epochs["a"].sats}
+        b = {s.sv: s.carrier_phase_cyc for s in eo.epochs["b"].sats}
+        ref = eo.truth.refs["G"]
+        return (a["G18"] - b["G18"]) - (a[ref] - b[ref])
     d = sd18(rows[9]) - sd18(rows[7])
     assert abs(d + 0.5) < 0.1
 

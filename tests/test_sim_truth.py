@@ -65,13 +65,12 @@ def test_truth_matches_the_recording(tmp_path):
             outage += 1
             continue
         dd = builder.build(ea, eb)
-        if dd is None or te.ref_prn is None:
+        if dd is None or not te.refs:
             continue
-        ref_n = 0 if dd.ref_prn == te.ref_prn else te.dd_cycles[dd.ref_prn]
-        n = np.array([(0 if p == te.ref_prn else te.dd_cycles[p]) - ref_n for p in dd.prns])
+        n = np.array([te.n_true(q, m) for q, m in zip(dd.svs, dd.row_ref)])
         r = dd.phase_cyc - dd.h_cyc_per_m @ te.baseline_enu_m
         assert np.array_equal(np.round(r), n), (ea.tow_s, r, n)
         checked += 1
     assert outage == 4 and checked >= 24          # 3 s outage + 1 s to reacquire (acquisition_s)
     slip_epochs = [e for e in truth.epochs if e.slips["a"]]
-    assert [e.slips["a"] for e in slip_epochs] == [[18]] and 12.0 < slip_epochs[0].t_s < 13.5
+    assert [e.slips["a"] for e in slip_epochs] == [["G18"]] and 12.0 < slip_epochs[0].t_s < 13.5

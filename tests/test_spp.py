@@ -37,7 +37,7 @@ def test_base_within_10m_every_epoch(store):
         sol = spp(ep, store)
         assert sol.ok, sol.reason
         errs.append(ecef_to_enu(sol.pos_ecef_m, truth))
-        nsat.append(len(sol.prns))
+        nsat.append(len(sol.svs))
     errs = np.array(errs)
     d3 = np.linalg.norm(errs, axis=1)
     assert len(d3) == 301 and d3.max() < 10.0
@@ -86,28 +86,66 @@ def test_saastamoinen_matches_cssrlib():
     assert saastamoinen_delay_m(0.61, 0.0, -0.1) == 0.0
 
 
+def _synthetic(store, truth, week, tow, dt_r, systems="G", isb_s=None):
+    """Error-free pseudoranges (gnss_synth.obs_at, independent of spp) of every satellite of the
+    store's systems valid at tow; ``isb_s``: system -> extra receiver clock offset of that system."""
+    sats = []
+    for sv in store.svs():
+        e = store.select(sv, week, tow)
+        if e is None or e.system not in systems:
+            continue
+        pr, _ = obs_at(e, week, tow, truth, dt_r + (isb_s or {}).get(e.system, 0.0))
+        sats.append(SatObservation(prn=e.prn, system=e.system, signal="2I" if e.system == "C" else "1C",
+                                   pseudorange_m=pr))
+    return GnssEpoch("x", week, tow + dt_r, 0, tuple(sats))
+
+
 def test_synthetic_epoch_exact(store):
     """Error-free pseudoranges built independently of spp (gnss_synth.obs_at): recovered to < 1 mm
     and < 1e-12 s."""
     truth = geodetic_to_ecef(0.62, 2.38, 250.0)
     week, tow, dt_r = 2320, 116500.0, -2.5e-4
-    ephs = {e.prn: e for p in store.prns() for e in store.all(p)}
-    sats = []
-    for prn, e in ephs.items():
-        pr, _ = obs_at(e, week, tow, truth, dt_r)
-        sats.append(SatObservation(prn=prn, pseudorange_m=pr))
-    ep = GnssEpoch("x", week, tow + dt_r, 0, tuple(sats))
+    ep = _synthetic(store, truth, week, tow, dt_r)
+    sats = ep.sats
     p = SppParams(use_ionosphere=False, use_troposphere=False, elevation_mask_deg=-5.0)
     sol = spp(ep, store, p)
-    assert sol.ok and len(sol.prns) >= 5
+    assert sol.ok and len(sol.svs) >= 5
     assert np.linalg.norm(sol.pos_ecef_m - truth) < 1e-3
     assert sol.clock_bias_s == pytest.approx(dt_r, abs=1e-12)
     # a gross error on one satellite is excluded
     bad = list(sats)
     bad[0] = dataclasses.replace(bad[0], pseudorange_m=bad[0].pseudorange_m + 300.0)
     sol2 = spp(GnssEpoch("x", week, tow + dt_r, 0, tuple(bad)), store, p)
-    assert len(sol.prns) > 5
-    assert sol2.excluded == (bad[0].prn,) and np.linalg.norm(sol2.pos_ecef_m - truth) < 1e-3
+    assert len(sol.svs) > 5
+    assert sol2.excluded == (bad[0].sv,) and np.linalg.norm(sol2.pos_ecef_m - truth) < 1e-3
+
+
+def test_one_clock_per_system(store):
+    """GPS, Galileo, BeiDou and QZSS with a different receiver clock offset each (inter-system
+    biases of 30-900 ns): position < 1 mm, each clock to 1e-12 s; a system that loses all its
+    satellites to the mask loses its clock term, the solution goes on; ``systems`` restricts."""
+    truth = geodetic_to_ecef(0.62, 2.38, 250.0)
+    week, tow, dt_r = 2320, 116500.0, -2.5e-4
+    isb = {"E": 3.0e-8, "C": -9.0e-7, "J": 1.2e-7}
+    ep = _synthetic(store, truth, week, tow, dt_r, "GECJ", isb)
+    p = SppParams(use_ionosphere=False, use_troposphere=False, elevation_mask_deg=-5.0)
+    sol = spp(ep, store, p)
+    assert sol.ok and {q[0] for q in sol.svs} == set("GECJ") and len(sol.svs) >= 30
+    assert np.linalg.norm(sol.pos_ecef_m - truth) < 1e-3 and sol.clock_system == "G"
+    for s, off in dict(isb, G=0.0).items():
+        assert sol.clocks_m[s] / C_MPS == pytest.approx(dt_r + off, abs=1e-12)
+        clk, n = receiver_clock(ep, store, truth, p, system=s)
+        assert clk / C_MPS == pytest.approx(dt_r + off, abs=1e-12) and n >= 1
+    assert sol.cov_m2.shape == (7, 7)
+    only = spp(ep, store, p, systems=("E", "C"))
+    assert {q[0] for q in only.svs} == {"E", "C"} and only.clock_system == "E"
+    assert only.clocks_m["E"] / C_MPS == pytest.approx(dt_r + isb["E"], abs=1e-12)
+    # only Galileo satellites below a 10 deg mask: Galileo's clock term goes, the rest solves
+    low_gal = [o for o in ep.sats if o.system != "E" or sol.el_rad[o.sv] < math.radians(5.0)]
+    assert sum(o.system == "E" for o in low_gal) >= 3
+    high = spp(dataclasses.replace(ep, sats=tuple(low_gal)), store, dataclasses.replace(p, elevation_mask_deg=10.0))
+    assert high.ok and np.linalg.norm(high.pos_ecef_m - truth) < 1e-3
+    assert set(high.clocks_m) == {"G", "C", "J"} and high.cov_m2.shape == (6, 6)
 
 
 def test_failures_are_reported(store):
@@ -145,7 +183,7 @@ def test_ublox_walk_agrees_with_nav_pvt():
     for f in frames:
         if isinstance(f, KeplerEphemeris):
             store.add(f)
-    assert store.prns() == [10, 23, 27, 32]
+    assert store.svs() == ["G10", "G23", "G27", "G32"]
     errs = []
     for ep in epochs:
         sol = spp(ep, store)

@@ -48,7 +48,7 @@ def test_simulated_static_scenario():
     exp = ttff.load_scenario(REPO / "sim" / "scenarios" / "paper-static.toml",
                              _config(), duration_s=40.0)
     assert exp.name == "paper-static" and len(exp.epochs) >= 40 and exp.dt_s == 1.0
-    assert all(e.truth_ints for e in exp.epochs)
+    assert all(e.truth.dd_cycles for e in exp.epochs)
     starts = list(range(len(exp.epochs)))
     full = ttff.summarize("length+pitch+yaw", ttff.run_set(exp, "length+pitch+yaw", starts, 1), exp)
     assert full["fixes"] == len(starts) and full["wrong_fixes"] == 0 and full["mean_ttff_s"] <= 1.05
@@ -62,6 +62,7 @@ def _config():
 
 
 def test_judge_against_truth_integers_and_truth_vector():
+    from sim.truth import TruthEpoch
     from analysis.acceptance_rule import dd_epoch
     from analysis.ambiguity_problems import random_sky
     rng = np.random.default_rng(1)
@@ -69,8 +70,9 @@ def test_judge_against_truth_integers_and_truth_vector():
     r = np.array([0.1, 0.17, 0.01])
     dd, n_true = dd_epoch(los, el, r, rng)
     # truth integers relative to another reference (the simulator's): N(i, ref) = N(i, M) - N(ref, M)
-    truth = ttff.Epoch(0.0, dd, None, r, {q: int(n) + 5 for q, n in zip(dd.prns, n_true)} | {dd.ref_prn: 5},
-                       truth_ref=999)
+    te = TruthEpoch(0, 0.0, 2320, 0.0, 0.0, 0.0, r, {"G": "G98"},
+                    {q: int(n) + 5 for q, n in zip(dd.svs, n_true)} | {dd.refs["G"]: 5}, {}, {}, {}, {})
+    truth = ttff.Epoch(0.0, dd, None, r, te)
     assert ttff.judge(truth, n_true, dd)[:2] == (False, False)
     wrong = n_true.copy()
     wrong[2] += 1
@@ -78,8 +80,9 @@ def test_judge_against_truth_integers_and_truth_vector():
     # without truth integers: the quarter-wavelength criterion on the fixed baseline
     vec = ttff.Epoch(0.0, dd, None, r)
     assert not ttff.judge(vec, n_true, dd)[0]
+    assert abs(ttff.judge(vec, n_true, dd)[3]) < 3.0                   # yaw error of the right fix, deg
     far = np.round(dd.phase_cyc - dd.h_cyc_per_m @ (r + np.array([0.0, 0.0, 0.5]))).astype(int)
-    wrong_vec, wrong10, length = ttff.judge(vec, far, dd)
+    wrong_vec, wrong10, length, yaw_err = ttff.judge(vec, far, dd)
     assert wrong_vec and wrong10 and length > 0.3
 
 

@@ -17,8 +17,14 @@ from core.gnss.fixer import GnssFixer
 from core.gnss.float_filter import FloatFilterParams
 from core.gnss.fusion_params import FusionParams
 from core.gnss.orbit import EphemerisStore
+from core.gnss.signals import SYSTEM_NAMES
 
 __all__ = ["GnssFrontEnd", "GnssEngine"]
+
+
+def _named(by_letter: dict) -> dict:
+    """{"G": 9, "E": 7} -> {"gps": 9, "galileo": 7} (the names of the configuration)."""
+    return {SYSTEM_NAMES.get(k, k): v for k, v in sorted(by_letter.items())}
 
 
 class GnssFrontEnd:
@@ -35,7 +41,7 @@ class GnssFrontEnd:
         self._pending: dict[str, list] = {"a": [], "b": []}
         self.counters = {"epochs_a": 0, "epochs_b": 0, "paired": 0, "unpaired": 0, "ephemerides": 0,
                          "foreign": 0, "other_frames": 0}
-
+        self.observations_by_system: dict[str, dict[str, int]] = {"a": {}, "b": {}}   # latest epoch
     @staticmethod
     def _t(e: GnssEpoch) -> float:
         return e.gps_week * SECONDS_PER_WEEK + e.tow_s
@@ -56,6 +62,7 @@ class GnssFrontEnd:
             c["foreign"] += 1
             return []
         c[f"epochs_{rid}"] += 1
+        self.observations_by_system[rid] = frame.count_by_system()
         other = "b" if rid == "a" else "a"
         t = self._t(frame)
         tol = self.builder.params.max_tag_offset_s
@@ -113,5 +120,7 @@ class GnssEngine:
         return {"state": ev.state if ev is not None else "none",
                 "satellites": ev.n_sats if ev is not None else 0,
                 "epochs": dict(self.counters), "front_end": dict(self.front.counters),
+                "observations_by_system": {rid: _named(c) for rid, c in self.front.observations_by_system.items()},
+                "ephemerides_by_system": _named(self.front.store.count_by_system()),
                 "dd_rejected": dict(self.front.builder.rejected),
                 "fixer": dict(self.fixer.counts)}

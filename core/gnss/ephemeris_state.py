@@ -57,7 +57,7 @@ class SavedEphemerides:
     def saved(self) -> list[dict]:
         """Every ephemeris seen or restored (and not yet handed on), JSON-ready."""
         store = self._seen
-        ephs = [e for prn in store.prns() for e in store.all(prn)] + self.restored
+        ephs = [e for sv in store.svs() for e in store.all(sv)] + self.restored
         return [{k: getattr(e, k) for k in _EPH_FIELDS} for e in ephs]
 
     def restore(self, saved) -> int:

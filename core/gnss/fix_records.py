@@ -33,8 +33,10 @@ class FixEvent:
     t_gps_s: float                           # GPS time of week of the measurement
     state: str = "none"                      # none | float | fixed
     accepted: bool = False                   # the acceptance rule accepted a search this epoch
-    n_sats: int = 0
-    ref_prn: int | None = None
+    n_sats: int = 0                          # satellites in the DDs (references included)
+    refs: dict = field(default_factory=dict)             # group ("G", "E", "C", "J", "GEJ") -> reference sv
+    satellites_by_system: dict = field(default_factory=dict)   # system letter -> satellites in the DDs
+    tracked_by_system: dict = field(default_factory=dict)      # system letter -> tracked by both (GLONASS too)
     constraints: str = ""                    # the windows active in this epoch's search
     windows: dict = field(default_factory=dict)      # their centres and half-widths (m, rad)
     ratio: float = math.nan                  # s_2 / s_1 of the search
@@ -50,14 +52,14 @@ class FixEvent:
     sigma_pitch_rad: float = math.nan
     n_fixed: int = 0                         # DDs with an integer in the fixed solution
     chi2: float = math.nan                   # residual chi-square of the fixed solution
-    refixed: tuple = ()                      # PRNs fixed again from the known baseline this epoch
-    dropped: tuple = ()                      # PRNs whose integer was dropped (slip, residual)
+    refixed: tuple = ()                      # satellites fixed again from the known baseline this epoch
+    dropped: tuple = ()                      # satellites whose integer was dropped (slip, residual)
     integrity: list = field(default_factory=list)    # (flag, reason) of failed checks
     reason: str = ""                         # why not fixed (when state != fixed)
     search_s: float = math.nan               # since the current search started (0 = first epoch)
     fixed_s: float = math.nan                # since the current fix was accepted
-    candidate: tuple = ()                    # the fixed integers, order of prns
-    prns: tuple = ()
+    candidate: tuple = ()                    # the fixed integers, order of svs
+    svs: tuple = ()                          # the DD rows' satellites ("E11"), references excluded
     position: tuple | None = None            # (lat_rad, lon_rad, h_m) of the master antenna
 
     @property

@@ -6,8 +6,10 @@ Figure 1, "As long as the integer ambiguities are not fixed the LAMBDA method is
   the configured constraint set and the windows of ``core.gnss.search_windows``. The acceptance
   rule (``core.integrity.accept_fix``) decides; an accepted fix is checked at once (length,
   attitude gate) and, if it passes, the float ambiguities are removed from the filter;
-* **fixed**: the integers are carried across reference changes (``N_iK = N_iM - N_KM``), dropped
-  for slipped or lost satellites, and the baseline comes from carrier-phase pseudoranges of the
+* **fixed**: the integers are carried across reference changes within each system's group
+  (``N_iK = N_iM - N_KM``; a group whose new reference has no integer, or whose reference
+  slipped, loses its integers and is fixed again from the baseline), dropped for slipped or
+  lost satellites, and the baseline comes from carrier-phase pseudoranges of the
   fixed DDs (eqs. 25, 26, ``core.gnss.fixed_baseline.solve_fixed``). Integrity every epoch: the
   residual chi-square (one satellite with the largest standardised residual may be dropped as a
   slip), the baseline length, and the yaw/pitch gate against the inertial estimate; a failure
@@ -15,6 +17,10 @@ Figure 1, "As long as the integer ambiguities are not fixed the LAMBDA method is
   without an integer (risen, slipped) are fixed again **from the known baseline, the fixed
   ambiguities held**: ``a_hat_m = phi_m - H_m r_fixed`` with its exact covariance, LAMBDA on
   those alone, the same acceptance rule.
+
+Every double-difference row takes part whatever system it belongs to (its wavelength is in
+``h_cyc_per_m``): the float filter, the primary triple (eq. 2), the search and the fixed
+baseline see one set of rows.
 """
 
 from __future__ import annotations
@@ -44,7 +50,8 @@ def _subset(dd: DdEpoch, idx) -> DdEpoch:
     """The DdEpoch restricted to rows ``idx`` (for the fixed solution of part of the DDs)."""
     idx = list(idx)
     return dataclasses.replace(
-        dd, prns=tuple(dd.prns[i] for i in idx), phase_cyc=dd.phase_cyc[idx], code_m=dd.code_m[idx],
+        dd, svs=tuple(dd.svs[i] for i in idx), row_ref=tuple(dd.row_ref[i] for i in idx),
+        wavelength_m=dd.wavelength_m[idx], phase_cyc=dd.phase_cyc[idx], code_m=dd.code_m[idx],
         h_cyc_per_m=dd.h_cyc_per_m[idx], cov_phase_cyc2=dd.cov_phase_cyc2[np.ix_(idx, idx)],
         cov_code_m2=dd.cov_code_m2[np.ix_(idx, idx)], slip=dd.slip[idx], el_rad=dd.el_rad[idx],
         az_rad=dd.az_rad[idx], los_enu=dd.los_enu[idx])
@@ -77,8 +84,9 @@ class GnssFixer:
         if self.constraints not in CONSTRAINT_SETS:
             raise ValueError(f"constraints: expected one of {', '.join(CONSTRAINT_SETS)}, got {constraints!r}")
         self.ff = FloatFilter(_float_params(float_params, params.baseline_length_m, self.constraints))
-        self.ints: dict[int, int] = {}          # prn -> N (cycles) relative to self.ref
-        self.ref: int | None = None
+        self.ints: dict[str, int] = {}          # sv -> N (cycles) relative to its group's reference
+        self.groups: dict[str, str] = {}        # sv -> its group (a system, or "GEJ")
+        self.refs: dict[str, str] = {}          # group -> the reference of the integers
         self.is_fixed = False
         self.t_search0: float | None = None     # GPS seconds (week * 604800 + t_gps)
         self.t_fixed0: float | None = None
@@ -90,8 +98,9 @@ class GnssFixer:
     # -- per epoch
     def update(self, dd: DdEpoch, hint: AttitudeHint | None = None) -> FixEvent:
         t = dd.week * SECONDS_PER_WEEK + dd.t_gps_s
-        ev = FixEvent(hint.t_ns if hint is not None else -1, dd.week, dd.t_gps_s, n_sats=dd.n + 1,
-                      ref_prn=dd.ref_prn, prns=dd.prns)
+        ev = FixEvent(hint.t_ns if hint is not None else -1, dd.week, dd.t_gps_s,
+                      n_sats=dd.n + len(dd.refs), refs=dict(dd.refs), svs=dd.svs,
+                      satellites_by_system=dd.satellites_by_system(), tracked_by_system=dict(dd.tracked))
         if self.is_fixed:
             if self._track(dd, hint, t, ev):
                 return ev
@@ -101,7 +110,8 @@ class GnssFixer:
     def _lose(self, t: float) -> None:
         self.is_fixed = False
         self.ints = {}
-        self.ref = None
+        self.groups = {}
+        self.refs = {}
         self.ff.reset()
         self.t_search0 = t
         self.t_fixed0 = None
@@ -165,7 +175,7 @@ class GnssFixer:
         ev.state = "float"
         self._float_solution(ev)
         if dd.n < p.min_dd:
-            ev.reason = f"{dd.n + 1} satellites (need {p.min_dd + 1})"
+            ev.reason = f"{dd.n + len(dd.refs)} satellites (need {p.min_dd + len(dd.refs)})"
             return ev
         win = search_windows(p, self.constraints, hint)
         ev.constraints, ev.windows = win.label, dict(win.kwargs)
@@ -204,37 +214,59 @@ class GnssFixer:
             ev.length_m, ev.yaw_rad, ev.pitch_rad = fx.length_m, fx.yaw_rad, fx.pitch_rad
             return ev
         self.is_fixed = True
-        self.ints = {q: int(n) for q, n in zip(dd.prns, cand)}
-        self.ref = dd.ref_prn
+        self.ints = {q: int(n) for q, n in zip(dd.svs, cand)}
+        self.groups = {q: dd.group_of_row(i) for i, q in enumerate(dd.svs)}
+        self.refs = dict(dd.refs)
         self.ff.reset_ambiguities()           # "the vector of floating ambiguities is eliminated"
         self.t_fixed0 = t
         self._fixed_solution(ev, fx, dd.n, t)
         return ev
 
     def _carry(self, dd: DdEpoch, ev: FixEvent) -> str:
-        """Bring the integers to this epoch's reference and satellites; a reason if impossible."""
-        if dd.ref_prn != self.ref:
-            if dd.ref_prn not in self.ints:
-                return f"new reference satellite {dd.ref_prn} has no fixed ambiguity"
-            n_km = self.ints.pop(dd.ref_prn)
-            ints = {q: n - n_km for q, n in self.ints.items()}                          # N_iK = N_iM - N_KM
-            ints[self.ref] = -n_km
-            self.ints, self.ref = ints, dd.ref_prn
-        elif dd.ref_slip:
-            return f"reference satellite {dd.ref_prn} slipped"
-        present = set(dd.prns)
-        slipped = {q for q, s in zip(dd.prns, dd.slip) if s}
+        """Bring the integers to this epoch's references and satellites; a reason if the fix
+        cannot go on. Per group: a new reference K with an integer re-references the group's
+        integers; one without, or a slipped reference, drops the group's integers (fixed again
+        from the baseline while enough others remain, else the fix is lost)."""
+        lost = ""
+        for g, ref in dd.refs.items():
+            old = self.refs.get(g)
+            members = [q for q, gq in self.groups.items() if gq == g]
+            if old is not None and ref != old:
+                if self.groups.get(ref) != g:
+                    lost = lost or f"new reference satellite {ref} has no fixed ambiguity"
+                    self._drop(members)
+                    continue
+                n_km = self.ints.pop(ref)
+                del self.groups[ref]
+                for q in members:
+                    if q != ref:
+                        self.ints[q] -= n_km                                       # N_iK = N_iM - N_KM
+                self.ints[old], self.groups[old] = -n_km, g
+            elif g in dd.ref_slips:
+                lost = lost or f"reference satellite {ref} slipped"
+                self._drop(members)
+        self._drop([q for q, gq in self.groups.items() if gq not in dd.refs])   # a group without DDs
+        self.refs = dict(dd.refs)
+        if lost and len(self.ints) < self.p.min_dd:
+            return lost
+        present = set(dd.svs)
+        slipped = {q for q, s in zip(dd.svs, dd.slip) if s}
         gone = [q for q in self.ints if q not in present or q in slipped]
-        for q in gone:
-            del self.ints[q]
+        self._drop(gone)
+        for _ in gone:
             self._count("slip_or_lost")
         ev.dropped = tuple(sorted(q for q in gone if q in slipped))
         return ""
 
+    def _drop(self, svs) -> None:
+        for q in list(svs):
+            del self.ints[q]
+            del self.groups[q]
+
     def _solve(self, dd: DdEpoch):
-        idx = [i for i, q in enumerate(dd.prns) if q in self.ints]
+        idx = [i for i, q in enumerate(dd.svs) if q in self.ints]
         sub = _subset(dd, idx)
-        return idx, sub, solve_fixed(sub, np.array([self.ints[q] for q in sub.prns], dtype=float))
+        return idx, sub, solve_fixed(sub, np.array([self.ints[q] for q in sub.svs], dtype=float))
 
     def _track(self, dd: DdEpoch, hint: AttitudeHint | None, t: float, ev: FixEvent) -> bool:
         """One epoch with fixed integers; False (reasons in ev) when the fix is lost."""
@@ -249,8 +281,8 @@ class GnssFixer:
         ok, worst = check_residuals(fx.residuals_cyc, sub.cov_phase_cyc2, sub.h_cyc_per_m, fx.chi2, fx.dof,
                                     p.alpha_residual)
         if not ok:                                  # one suspect: treat as a slip, test again
-            q = sub.prns[worst]
-            del self.ints[q]
+            q = sub.svs[worst]
+            self._drop([q])
             ev.dropped = tuple(sorted(set(ev.dropped) | {q}))
             self._count("residual_drop")
             if len(self.ints) >= p.min_dd:
@@ -268,23 +300,23 @@ class GnssFixer:
             for k, _ in bad:
                 self._count(f"rejected_{k}")
             return False
-        missing = [i for i, q in enumerate(dd.prns) if q not in self.ints]
+        missing = [i for i, q in enumerate(dd.svs) if q not in self.ints]
         if missing:
             got = self._refix(dd, idx, missing)
             if got:
                 ev.refixed = tuple(sorted(got))
                 idx, sub, fx = self._solve(dd)
-        ev.candidate = tuple(self.ints.get(q, 0) for q in dd.prns)
+        ev.candidate = tuple(self.ints.get(q, 0) for q in dd.svs)
         self._fixed_solution(ev, fx, len(idx), t)
         return True
 
     def _refix(self, dd: DdEpoch, known: list[int], missing: list[int]) -> list[int]:
-        """Integers of ``missing`` DDs from the baseline of the ``known`` (held) ones; the PRNs fixed."""
+        """Integers of ``missing`` DDs from the baseline of the ``known`` (held) ones; the satellites fixed."""
         h, c = dd.h_cyc_per_m, dd.cov_phase_cyc2
         ck, hk = c[np.ix_(known, known)], h[known]
         w = np.linalg.solve(ck, hk)                                # C_k^-1 H_k
         k_mat = np.linalg.solve(hk.T @ w, w.T)                     # r = K (phi_k - N_k), eq. (26)
-        n_k = np.array([self.ints[dd.prns[i]] for i in known], dtype=float)
+        n_k = np.array([self.ints[dd.svs[i]] for i in known], dtype=float)
         r = k_mat @ (dd.phase_cyc[known] - n_k)
         a_hat = dd.phase_cyc[missing] - h[missing] @ r             # eq. (25) solved for N_m
         a_mat = np.zeros((len(missing), dd.n))
@@ -303,7 +335,8 @@ class GnssFixer:
             return []
         got = []
         for i, n in zip(missing, cands[0]):
-            self.ints[dd.prns[i]] = int(n)
-            got.append(dd.prns[i])
+            self.ints[dd.svs[i]] = int(n)
+            self.groups[dd.svs[i]] = dd.group_of_row(i)
+            got.append(dd.svs[i])
         self._count("refixed")
         return got

@@ -1,22 +1,24 @@
 """Float Kalman filter for the baseline and the DD ambiguities (the paper's eqs. (23) and (24)).
 
 State ``x = (r_e, r_n, r_u, N_1M, ..., N_nM)``: the baseline from antenna a to b in ENU metres
-and the float DD ambiguities in cycles, one per non-reference satellite of the current
-:class:`core.gnss.dd.DdEpoch`, in the order of ``dd.prns``.
+and the float DD ambiguities in cycles (of each row's wavelength), one per non-reference
+satellite of the current :class:`core.gnss.dd.DdEpoch`, in the order of ``dd.svs``; each is
+relative to its group's reference (one group per system, ``dd.row_ref``).
 
 * System model, eq. (23): identity; random-walk noise on r only, with per-axis sigma
   ``min(motion_lengths_per_s * dt, 2) * baseline_length_m`` (a rotation moves r by at most 2 l).
-* Measurement model, eq. (24) plus code: ``phi_dd = H_r r / 1 + N`` (H_r = (e_i - e_M)^T / lambda)
-  and ``code_dd = lambda H_r r``; covariance from the DD builder (correlated through the
-  reference satellite). Joseph-form update; the normalised innovation squared (NIS) and its
+* Measurement model, eq. (24) plus code: ``phi_dd = H_r r / 1 + N`` (H_r = (e_i - e_M)^T / lambda_i)
+  and ``code_dd = lambda_i H_r r``; covariance from the DD builder (correlated through the
+  reference satellite of each group). Joseph-form update; the normalised innovation squared (NIS) and its
   degrees of freedom are kept per update (:attr:`nis`, :attr:`dof`).
 * Satellites rising: a new ambiguity starts at ``phi - H_r r_hat`` with a diffuse sigma
   (``sigma_ambiguity_init_cyc``). Setting satellites and slips (``dd.slip``): the state is removed
-  (and restarted). Reference change M -> K: ``N_iK = N_iM - N_KM`` and ``N_MK = -N_KM`` applied
-  to state and covariance as one linear map T (``x' = T x``, ``P' = T P T^T``); if K had no state,
-  all ambiguities restart.
+  (and restarted). Reference change M -> K within a group: ``N_iK = N_iM - N_KM`` and
+  ``N_MK = -N_KM`` for the group's states, applied to state and covariance as one linear map T
+  (``x' = T x``, ``P' = T P T^T``); if K had no state, the group's ambiguities restart. Other
+  groups are untouched.
 
-Interface for the ambiguity search (core.gnss.ambiguity): after :meth:`update`, :attr:`prns`,
+Interface for the ambiguity search (core.gnss.ambiguity): after :meth:`update`, :attr:`svs`,
 :attr:`ambiguities_cyc` (a_hat), :attr:`cov_aa` (Q_aa), :attr:`cov_ra` (Q_ra, 3 x n),
 :attr:`baseline_enu_m`, :attr:`cov_rr`; :meth:`conditional_baseline(n_int)` gives the baseline
 conditioned on integer ambiguities; :meth:`hold(n_int)` constrains the ambiguities to accepted
@@ -30,7 +32,6 @@ import math
 
 import numpy as np
 
-from core.constants import LAMBDA_L1_M
 from core.params import check
 
 __all__ = ["FloatFilterParams", "FloatFilter"]
@@ -66,8 +67,8 @@ class FloatFilter:
 
     # ---- state access ---------------------------------------------------------------------
     @property
-    def prns(self) -> tuple[int, ...]:
-        return tuple(self._prns)
+    def svs(self) -> tuple[str, ...]:
+        return tuple(self._svs)
 
     @property
     def baseline_enu_m(self) -> np.ndarray:
@@ -94,8 +95,9 @@ class FloatFilter:
         l_m = self.params.baseline_length_m
         self.x = np.zeros(3)
         self.P = np.eye(3) * l_m * l_m
-        self._prns: list[int] = []
-        self.ref_prn: int | None = None
+        self._svs: list[str] = []
+        self._row_ref: list[str] = []        # the reference each ambiguity is relative to
+        self.refs: dict[str, str] = {}       # group -> reference sv
         self.t_s: float | None = None
         self.nis = math.nan
         self.dof = 0
@@ -103,50 +105,55 @@ class FloatFilter:
         self.updates = 0
         self.events: dict[str, int] = {}
 
-    def reset_ambiguities(self, prns=None) -> None:
-        """Drop the float ambiguities of ``prns`` (all if None); r and its covariance are kept."""
-        drop = set(self._prns) if prns is None else set(prns)
-        keep = [i for i, q in enumerate(self._prns) if q not in drop]
+    def reset_ambiguities(self, svs=None) -> None:
+        """Drop the float ambiguities of ``svs`` (all if None); r and its covariance are kept."""
+        drop = set(self._svs) if svs is None else set(svs)
+        keep = [i for i, q in enumerate(self._svs) if q not in drop]
         idx = [0, 1, 2] + [3 + i for i in keep]
         self.x = self.x[idx]
         self.P = self.P[np.ix_(idx, idx)]
-        self._prns = [self._prns[i] for i in keep]
+        self._svs = [self._svs[i] for i in keep]
+        self._row_ref = [self._row_ref[i] for i in keep]
 
     # ---- the filter -----------------------------------------------------------------------
     def _count(self, what: str) -> None:
         self.events[what] = self.events.get(what, 0) + 1
 
-    def _change_reference(self, new_ref: int) -> None:
-        """Re-reference ambiguities from self.ref_prn (M) to new_ref (K): x' = T x."""
-        old_ref = self.ref_prn
-        if new_ref not in self._prns:
+    def _change_reference(self, old_ref: str, new_ref: str) -> None:
+        """Re-reference the ambiguities relative to ``old_ref`` (M) to ``new_ref`` (K): x' = T x."""
+        members = [q for q, m in zip(self._svs, self._row_ref) if m == old_ref]
+        if new_ref not in members:
             self._count("ref_change_restart")
-            self.reset_ambiguities()
+            self.reset_ambiguities(members)
             return
-        k = self._prns.index(new_ref)
-        n = len(self._prns)
-        new_prns = [q for q in self._prns if q != new_ref] + [old_ref]
+        k = self._svs.index(new_ref)
+        n = len(self._svs)
+        new_svs = [q for q in self._svs if q != new_ref] + [old_ref]
+        new_row_ref = [(new_ref if m == old_ref else m) for q, m in zip(self._svs, self._row_ref)
+                       if q != new_ref] + [new_ref]
         t = np.zeros((3 + n, 3 + n))
         t[:3, :3] = np.eye(3)
         row = 3
-        for i, q in enumerate(self._prns):
+        for i, (q, m) in enumerate(zip(self._svs, self._row_ref)):
             if q == new_ref:
                 continue
-            t[row, 3 + i] = 1.0          # N_iK = N_iM - N_KM
-            t[row, 3 + k] = -1.0
+            t[row, 3 + i] = 1.0          # N_iK = N_iM - N_KM (other groups: unchanged)
+            if m == old_ref:
+                t[row, 3 + k] = -1.0
             row += 1
         t[row, 3 + k] = -1.0             # N_MK = -N_KM
         self.x = t @ self.x
         self.P = t @ self.P @ t.T
-        self._prns = new_prns
+        self._svs = new_svs
+        self._row_ref = new_row_ref
         self._count("ref_change")
 
     def _predict(self, dt: float) -> None:
         p = self.params
         step = min(p.motion_lengths_per_s * dt, 2.0) * p.baseline_length_m   # eq. (23) noise w_k
         self.P[:3, :3] += np.eye(3) * step * step
-        if p.sigma_ambiguity_rw_cyc > 0.0 and len(self._prns):
-            self.P[3:, 3:] += np.eye(len(self._prns)) * p.sigma_ambiguity_rw_cyc ** 2 * dt
+        if p.sigma_ambiguity_rw_cyc > 0.0 and len(self._svs):
+            self.P[3:, 3:] += np.eye(len(self._svs)) * p.sigma_ambiguity_rw_cyc ** 2 * dt
 
     def update(self, dd) -> float:
         """Process one :class:`core.gnss.dd.DdEpoch`; returns the NIS of this update."""
@@ -155,15 +162,17 @@ class FloatFilter:
         if self.t_s is not None and (t - self.t_s > p.max_dt_s or t <= self.t_s):
             self._count("restart")
             self.reset()
-        if self.ref_prn is not None and dd.ref_prn != self.ref_prn:
-            self._change_reference(dd.ref_prn)
-        elif dd.ref_slip:
-            self.reset_ambiguities()
-            self._count("ref_slip")
-        self.ref_prn = dd.ref_prn
-        wanted = set(dd.prns)
-        slipped = {q for q, s in zip(dd.prns, dd.slip) if s}
-        gone = [q for q in self._prns if q not in wanted or q in slipped]
+        for g, ref in dd.refs.items():
+            old = self.refs.get(g)
+            if old is not None and ref != old:
+                self._change_reference(old, ref)
+            elif g in dd.ref_slips:
+                self.reset_ambiguities([q for q, m in zip(self._svs, self._row_ref) if m == ref])
+                self._count("ref_slip")
+        self.refs = dict(dd.refs)
+        wanted = dict(zip(dd.svs, dd.row_ref))
+        slipped = {q for q, s in zip(dd.svs, dd.slip) if s}
+        gone = [q for q, m in zip(self._svs, self._row_ref) if wanted.get(q) != m or q in slipped]
         if gone:
             self._count("removed")
             self.reset_ambiguities(gone)
@@ -174,7 +183,7 @@ class FloatFilter:
 
         # new ambiguity states (rising satellites, restarted after a slip)
         h_r = dd.h_cyc_per_m
-        new = [q for q in dd.prns if q not in self._prns]
+        new = [q for q in dd.svs if q not in self._svs]
         if new:
             m = len(new)
             n_old = len(self.x)
@@ -187,20 +196,21 @@ class FloatFilter:
                 x[n_old + j] = dd.phase_cyc[i] - h_r[i] @ self.x[:3]
                 big[n_old + j, n_old + j] = p.sigma_ambiguity_init_cyc ** 2
             self.x, self.P = x, big
-            self._prns += new
+            self._svs += new
             self._count("added")
-        # order the ambiguity states like dd.prns
-        if self._prns != list(dd.prns):
-            idx = [0, 1, 2] + [3 + self._prns.index(q) for q in dd.prns]
+        # order the ambiguity states like dd.svs
+        if self._svs != list(dd.svs):
+            idx = [0, 1, 2] + [3 + self._svs.index(q) for q in dd.svs]
             self.x = self.x[idx]
             self.P = self.P[np.ix_(idx, idx)]
-            self._prns = list(dd.prns)
+            self._svs = list(dd.svs)
+        self._row_ref = list(dd.row_ref)
 
         # measurement update, eq. (24) (+ code DDs)
         n = dd.n
         h_phase = np.hstack([h_r, np.eye(n)])
         if p.use_code:
-            h = np.vstack([h_phase, np.hstack([LAMBDA_L1_M * h_r, np.zeros((n, n))])])
+            h = np.vstack([h_phase, np.hstack([dd.wavelength_m[:, None] * h_r, np.zeros((n, n))])])
             z = np.concatenate([dd.phase_cyc, dd.code_m])
             r_cov = np.zeros((2 * n, 2 * n))
             r_cov[:n, :n] = dd.cov_phase_cyc2
@@ -229,7 +239,7 @@ class FloatFilter:
 
     # ---- after the integer search ------------------------------------------------------------
     def conditional_baseline(self, n_int) -> tuple[np.ndarray, np.ndarray]:
-        """Baseline and covariance given integer ambiguities (same order as :attr:`prns`):
+        """Baseline and covariance given integer ambiguities (same order as :attr:`svs`):
         ``r|N = r - Q_ra Q_aa^-1 (a_hat - N)``, ``P_r|N = Q_rr - Q_ra Q_aa^-1 Q_ar``."""
         n_int = np.asarray(n_int, dtype=float)
         q_aa, q_ra = self.P[3:, 3:], self.P[:3, 3:]
@@ -239,7 +249,7 @@ class FloatFilter:
     def hold(self, n_int, sigma_cyc: float = 1e-3) -> None:
         """Fix-and-hold: a pseudo-measurement N = n_int (sigma_cyc) on every ambiguity."""
         n_int = np.asarray(n_int, dtype=float)
-        n = len(self._prns)
+        n = len(self._svs)
         if n_int.shape != (n,):
             raise ValueError(f"hold: {n_int.shape} integers for {n} ambiguities")
         h = np.hstack([np.zeros((n, 3)), np.eye(n)])

@@ -1,20 +1,28 @@
-"""Single point positioning from GPS L1 C/A pseudoranges (iterated weighted least squares).
+"""Single point positioning from L1-band pseudoranges of GPS, Galileo, BeiDou and QZSS
+(iterated weighted least squares), one receiver-clock term per system.
 
-:func:`spp(epoch, store, params=SppParams(), x0_ecef_m=None) -> SppSolution` estimates the receiver
-position (ECEF, m) and clock bias (m and s) of one :class:`core.frames.GnssEpoch`. Model of a
-pseudorange: ``P = rho_sagnac + c dt_r - c dt_sv + I + T + e`` with the satellite state at the
-signal transmit time (:func:`core.gnss.orbit.sat_state_at_transmit`), the broadcast Klobuchar
-ionosphere when ``store.iono`` is set (:func:`klobuchar_delay_m`), the Saastamoinen troposphere
-with a standard atmosphere (:func:`saastamoinen_delay_m`), elevation weighting
-``sigma = sigma_code_m / sin(el)`` and an elevation/C/N0 mask. After convergence the satellite with
-the largest normalised residual is excluded while it exceeds ``outlier_sigma`` and enough remain.
+:func:`spp(epoch, store, params=SppParams(), x0_ecef_m=None, systems=None) -> SppSolution`
+estimates the receiver position (ECEF, m) and clock biases (m) of one
+:class:`core.frames.GnssEpoch`. Model of a pseudorange of system S:
+``P = rho_sagnac + c dt_r,S - c dt_sv + I + T + e`` with the satellite state at the signal
+transmit time (:func:`core.gnss.orbit.sat_state_at_transmit`), the broadcast Klobuchar
+ionosphere when ``store.iono`` is set (:func:`klobuchar_delay_m`, scaled by (f_L1 / f)^2 for
+B1I), the Saastamoinen troposphere with a standard atmosphere (:func:`saastamoinen_delay_m`),
+elevation weighting ``sigma = sigma_code_m / sin(el)`` and an elevation/C/N0 mask. The clock of
+each system absorbs its time-scale offset to GPS time (GGTO, BDT's broadcast offset) and the
+receiver's inter-system hardware bias, so no such offset is modelled. After convergence the
+satellite with the largest normalised residual is excluded while it exceeds ``outlier_sigma``
+and enough remain. ``systems`` (RINEX letters) restricts the satellites used; None: every
+system with ephemerides (GLONASS never: no GLONASS orbits here).
 
-:func:`receiver_clock(epoch, store, pos_ecef_m, params) -> (clock_bias_m, n_used)` is the clock-only
-solution at a known position (used for the slave receiver, whose position differs by the
-baseline only).
+:func:`receiver_clock(epoch, store, pos_ecef_m, params, system="G") -> (clock_bias_m, n_used)` is
+the clock-only solution of one system at a known position (used for the slave receiver, whose
+position differs by the baseline only).
 
-The solution also carries, per used satellite, its :class:`core.gnss.orbit.SatState`, azimuth,
-elevation and the unit line of sight, so the double-difference builder reuses them.
+The solution also carries, per satellite with an ephemeris (key ``sv``, "E11"), its
+:class:`core.gnss.orbit.SatState`, azimuth, elevation and the unit line of sight, so the
+double-difference builder reuses them. ``clock_bias_m`` is the clock of ``clock_system``: GPS
+when GPS is used, else the first used of Galileo, BeiDou, QZSS; ``clocks_m`` has every one.
 """
 
 from __future__ import annotations
@@ -24,10 +32,11 @@ import math
 
 import numpy as np
 
-from core.constants import C_MPS, PI_GPS
+from core.constants import C_MPS, F_L1_HZ, PI_GPS
 from core.frames import GnssEpoch, KlobucharIono
 from core.geodesy import ecef_to_geodetic, enu_rotation
 from core.gnss.orbit import EphemerisStore, SatState, range_sagnac, sat_state_at_transmit
+from core.gnss.signals import FIXABLE_SYSTEMS, carrier_hz
 from core.params import check
 
 __all__ = ["SppParams", "SppSolution", "spp", "receiver_clock", "klobuchar_delay_m",
@@ -64,16 +73,18 @@ class SppSolution:
     lat_rad: float
     lon_rad: float
     h_m: float
-    clock_bias_m: float                # c * dt_r
-    prns: tuple[int, ...] = ()         # satellites used
+    clock_bias_m: float                # c * dt_r of clock_system
+    svs: tuple[str, ...] = ()          # satellites used
     residuals_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    excluded: tuple[int, ...] = ()     # excluded as outliers
-    cov_m2: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))  # x y z c*dt
-    sats: dict = field(default_factory=dict)      # prn -> SatState (transmit time)
-    az_rad: dict = field(default_factory=dict)     # prn -> azimuth (all with ephemeris, not only used)
+    excluded: tuple[str, ...] = ()     # excluded as outliers
+    cov_m2: np.ndarray = field(default_factory=lambda: np.full((4, 4), np.nan))  # x y z, c*dt per system
+    sats: dict = field(default_factory=dict)      # sv -> SatState (transmit time)
+    az_rad: dict = field(default_factory=dict)     # sv -> azimuth (all with ephemeris, not only used)
     el_rad: dict = field(default_factory=dict)
-    los_ecef: dict = field(default_factory=dict)   # prn -> unit vector receiver -> satellite
+    los_ecef: dict = field(default_factory=dict)   # sv -> unit vector receiver -> satellite
     iterations: int = 0
+    clock_system: str = "G"            # the system of clock_bias_m
+    clocks_m: dict = field(default_factory=dict)   # system letter -> c * dt_r,S
 
     @property
     def clock_bias_s(self) -> float:
@@ -124,24 +135,34 @@ def saastamoinen_delay_m(lat_rad: float, h_m: float, el_rad: float, humidity: fl
     return dry + wet
 
 
-def _candidates(epoch: GnssEpoch, store: EphemerisStore, params: SppParams):
-    """Usable (prn, pseudorange, SatState) of an epoch: valid code, ephemeris, C/N0 mask."""
+def _iono_scale(sv: str, signal: str) -> float:
+    """(f_L1 / f)^2: the Klobuchar L1 delay on another carrier (1.0 exactly on 1575.42 MHz)."""
+    f = carrier_hz(sv[0], signal)
+    return 1.0 if f == F_L1_HZ else (F_L1_HZ / f) ** 2
+
+
+def _candidates(epoch: GnssEpoch, store: EphemerisStore, params: SppParams, systems):
+    """Usable (sv, pseudorange, SatState, iono scale) of an epoch: a system in ``systems``, valid
+    code, ephemeris, C/N0 mask."""
     out = []
     for s in epoch.sats:
-        if not s.pr_valid or not (1e7 < s.pseudorange_m < 4e7):
+        if s.system not in systems:
+            continue
+        if not s.pr_valid or not (1e7 < s.pseudorange_m < 5e7):
             continue
         if params.cn0_mask_dbhz > 0.0 and not (s.cn0_dbhz >= params.cn0_mask_dbhz):
             continue
-        eph = store.select(s.prn, epoch.gps_week, epoch.tow_s)
+        sv = s.sv
+        eph = store.select(sv, epoch.gps_week, epoch.tow_s)
         if eph is None:
             continue
-        out.append((s.prn, s.pseudorange_m, sat_state_at_transmit(eph, epoch.gps_week, epoch.tow_s,
-                                                                   s.pseudorange_m)))
+        out.append((sv, s.pseudorange_m, sat_state_at_transmit(eph, epoch.gps_week, epoch.tow_s,
+                                                                  s.pseudorange_m), _iono_scale(sv, s.signal)))
     return out
 
 
 def _corrections(st: SatState, x: np.ndarray, geo, params: SppParams, store: EphemerisStore,
-                 tow_s: float):
+                 tow_s: float, iono_scale: float = 1.0):
     """Range, line of sight, az, el and modelled delays for satellite state st at position x."""
     rho, los = range_sagnac(st.pos_m, x)
     lat, lon, h = geo
@@ -152,25 +173,33 @@ def _corrections(st: SatState, x: np.ndarray, geo, params: SppParams, store: Eph
     if params.use_troposphere:
         delay += saastamoinen_delay_m(lat, h, el)
     if params.use_ionosphere and store.iono is not None:
-        delay += klobuchar_delay_m(store.iono, lat, lon, az, el, tow_s)
+        delay += iono_scale * klobuchar_delay_m(store.iono, lat, lon, az, el, tow_s)
     return rho, los, az, el, delay
 
 
 def spp(epoch: GnssEpoch, store: EphemerisStore, params: SppParams = SppParams(),
-        x0_ecef_m=None) -> SppSolution:
-    """Position and clock of the receiver of ``epoch``; ``ok=False`` with a reason if impossible."""
-    cands = _candidates(epoch, store, params)
-    x = np.zeros(4) if x0_ecef_m is None else np.r_[np.asarray(x0_ecef_m, dtype=float), 0.0]
+        x0_ecef_m=None, systems=None) -> SppSolution:
+    """Position and clocks of the receiver of ``epoch``; ``ok=False`` with a reason if impossible."""
+    systems = FIXABLE_SYSTEMS if systems is None else tuple(systems)
+    cands = _candidates(epoch, store, params, systems)
+    present = [q for q in FIXABLE_SYSTEMS if any(c[0][0] == q for c in cands)]
+    col = {q: 3 + k for k, q in enumerate(present)}          # one clock column per system
+    n_par = 3 + len(present)
+    x = np.zeros(n_par)
+    if x0_ecef_m is not None:
+        x[:3] = np.asarray(x0_ecef_m, dtype=float)
     mask = math.radians(params.elevation_mask_deg)
-    excluded: list[int] = []
+    excluded: list[str] = []
+    clock_sys = present[0] if present else "G"
 
     def fail(reason, it=0):
         lat = lon = h = math.nan
         return SppSolution(False, reason, epoch.gps_week, epoch.tow_s, x[:3].copy(), lat, lon, h,
-                           float(x[3]), excluded=tuple(excluded), iterations=it)
+                           float(x[col[clock_sys]]) if present else 0.0, excluded=tuple(excluded),
+                           iterations=it, clock_system=clock_sys)
 
-    if len(cands) < 4:
-        return fail(f"{len(cands)} satellites with code and ephemeris (need 4)")
+    if len(cands) < 3 + max(len(present), 1):
+        return fail(f"{len(cands)} satellites with code and ephemeris (need {3 + max(len(present), 1)})")
     it = 0
     while True:
         for it in range(1, params.max_iterations + 1):
@@ -178,22 +207,35 @@ def spp(epoch: GnssEpoch, store: EphemerisStore, params: SppParams = SppParams()
             geo = ecef_to_geodetic(x[:3]) if near_surface else (0.0, 0.0, 0.0)
             rows, res, w, used = [], [], [], []
             info = {}
-            for prn, pr, st in cands:
-                if prn in excluded:
+            for sv, pr, st, iono_k in cands:
+                if sv in excluded:
                     continue
-                rho, los, az, el, delay = _corrections(st, x[:3], geo, params, store, epoch.tow_s)
-                info[prn] = (az, el, los)
+                rho, los, az, el, delay = _corrections(st, x[:3], geo, params, store, epoch.tow_s, iono_k)
+                info[sv] = (az, el, los)
                 if near_surface:
                     if el < mask:
                         continue
                 else:
                     delay, el = 0.0, math.pi / 2     # far from the solution: no models, no mask
-                rows.append(np.r_[-los, 1.0])
-                res.append(pr - (rho + x[3] - C_MPS * st.clock_s + delay))
+                row = np.zeros(n_par)
+                row[:3] = -los
+                row[col[sv[0]]] = 1.0
+                rows.append(row)
+                res.append(pr - (rho + x[col[sv[0]]] - C_MPS * st.clock_s + delay))
                 w.append((math.sin(max(el, 0.05)) / params.sigma_code_m) ** 2)
-                used.append(prn)
-            if len(used) < 4:
-                return fail(f"{len(used)} satellites above the mask (need 4)", it)
+                used.append(sv)
+            in_use = {q[0] for q in used}
+            if len(used) < 3 + len(in_use) or len(in_use) < len(present):
+                if len(in_use) < len(present) and len(used) >= 4:
+                    # a system lost all its satellites to the mask: drop its clock and go on
+                    present = [q for q in present if q in in_use]
+                    keep = [0, 1, 2] + [col[q] for q in present]
+                    x = x[keep]
+                    col = {q: 3 + k for k, q in enumerate(present)}
+                    n_par = 3 + len(present)
+                    clock_sys = present[0]
+                    continue
+                return fail(f"{len(used)} satellites above the mask (need {3 + max(len(in_use), 1)})", it)
             a = np.array(rows)
             wv = np.array(w)
             n_mat = a.T @ (a * wv[:, None])
@@ -210,23 +252,26 @@ def spp(epoch: GnssEpoch, store: EphemerisStore, params: SppParams = SppParams()
         r = np.array(res) - a @ dx
         norm_res = np.abs(r) * np.sqrt(wv)
         worst = int(np.argmax(norm_res))
-        if norm_res[worst] > params.outlier_sigma and len(used) > 5:
+        if norm_res[worst] > params.outlier_sigma and len(used) > n_par + 1:
             excluded.append(used[worst])
             continue
         break
     lat, lon, h = ecef_to_geodetic(x[:3])
     cov = np.linalg.inv(n_mat)
-    sats = {prn: st for prn, _, st in cands}
+    sats = {sv: st for sv, _, st, _ in cands}
+    clocks = {q: float(x[col[q]]) for q in present}
     return SppSolution(
-        True, "", epoch.gps_week, epoch.tow_s, x[:3].copy(), lat, lon, h, float(x[3]),
-        prns=tuple(used), residuals_m=r, excluded=tuple(excluded), cov_m2=cov, sats=sats,
+        True, "", epoch.gps_week, epoch.tow_s, x[:3].copy(), lat, lon, h, clocks[clock_sys],
+        svs=tuple(used), residuals_m=r, excluded=tuple(excluded), cov_m2=cov, sats=sats,
         az_rad={p: v[0] for p, v in info.items()}, el_rad={p: v[1] for p, v in info.items()},
-        los_ecef={p: v[2] for p, v in info.items()}, iterations=it)
+        los_ecef={p: v[2] for p, v in info.items()}, iterations=it, clock_system=clock_sys,
+        clocks_m=clocks)
 
 
 def receiver_clock(epoch: GnssEpoch, store: EphemerisStore, pos_ecef_m,
-                   params: SppParams = SppParams()) -> tuple[float, int]:
-    """Weighted clock-only solution (c * dt_r in m, satellites used) at a known position.
+                   params: SppParams = SppParams(), system: str = "G") -> tuple[float, int]:
+    """Weighted clock-only solution of ``system`` (c * dt_r in m, satellites used) at a known
+    position.
 
     Returns (nan, n) if fewer than one satellite is usable. Median-based outlier rejection.
     """
@@ -234,8 +279,8 @@ def receiver_clock(epoch: GnssEpoch, store: EphemerisStore, pos_ecef_m,
     geo = ecef_to_geodetic(pos)
     mask = math.radians(params.elevation_mask_deg)
     res, w = [], []
-    for prn, pr, st in _candidates(epoch, store, params):
-        rho, _, _, el, delay = _corrections(st, pos, geo, params, store, epoch.tow_s)
+    for sv, pr, st, iono_k in _candidates(epoch, store, params, (system,)):
+        rho, _, _, el, delay = _corrections(st, pos, geo, params, store, epoch.tow_s, iono_k)
         if el < mask:
             continue
         res.append(pr - (rho - C_MPS * st.clock_s + delay))

@@ -1,13 +1,18 @@
-"""RINEX 2.xx / 3.0x input: observation and GPS navigation files -> core.frames typed frames.
+"""RINEX 2.xx / 3.0x input: observation and navigation files -> core.frames typed frames.
 
-Only GPS L1 C/A is extracted: RINEX 3 ``C1C L1C D1C S1C``, RINEX 2 ``C1 L1 D1 S1``. Other
-systems and signals are skipped without parsing. A pair of observation files (master "a" and
-slave "b") plus a navigation file then runs through the same pipeline as two live receivers.
+Observations: one L1-band signal per satellite, the first of ``core.gnss.signals.PREFERRED_SIGNALS``
+that the file has for it (RINEX 3 ``C L D S`` + band/attribute): GPS ``1C``; Galileo ``1C``, ``1X``,
+``1B``; BeiDou ``2I`` (``1I`` in RINEX 3.02 files, read as ``2I``), then B1C ``1P``, ``1D``, ``1X``;
+QZSS ``1C``; GLONASS ``1C`` with its frequency channel from ``GLONASS SLOT / FRQ #`` (kept out of
+the DDs, counted). RINEX 2: GPS ``C1 L1 D1 S1`` only. Other systems (SBAS, NavIC) and signals
+are skipped without parsing. A pair of observation files (master "a" and slave "b") plus a
+navigation file then runs through the same pipeline as two live receivers.
 
 * :func:`read_obs(path, receiver_id) -> RinexObs` -- header facts and a list of
   :class:`core.frames.GnssEpoch` (one per epoch record with flag 0 or 1).
-* :func:`read_nav(path) -> RinexNav` -- :class:`core.frames.KeplerEphemeris` list (file order) and the
-  broadcast Klobuchar coefficients if the header has them.
+* :func:`read_nav(path) -> RinexNav` -- :class:`core.frames.KeplerEphemeris` list (file order:
+  GPS, Galileo I/NAV, BeiDou D1/D2, QZSS; GLONASS, SBAS and Galileo F/NAV records skipped and
+  counted) and the broadcast Klobuchar coefficients if the header has them.
 
 Observation mapping: LLI bit 0 (loss of lock since the previous epoch) -> ``slip``; LLI bit 1
 (half-cycle ambiguity possible) -> ``half_cycle_resolved = False``; signal strength from the S
@@ -32,13 +37,16 @@ from pathlib import Path
 from core.constants import SECONDS_PER_WEEK
 from core.frames import GnssEpoch, KeplerEphemeris, KlobucharIono, SatObservation
 from core.gnss.orbit import EphemerisStore
+from core.gnss.signals import PREFERRED_SIGNALS, canonical_signal
+from core.gnss.timescales import BDT_TO_GPST_S, normalize
 
 __all__ = ["RinexError", "RinexObs", "RinexNav", "read_obs", "read_nav", "gps_time_from_calendar",
            "ura_index_from_m"]
 
 NAN = math.nan
 _GPS_EPOCH = _dt.datetime(1980, 1, 6)
-_L1_TYPES_V3 = ("C1C", "L1C", "D1C", "S1C")
+_OBS_SYSTEMS = tuple(PREFERRED_SIGNALS)       # G E C J R
+_NAV_SYSTEMS = ("G", "E", "C", "J")
 _L1_TYPES_V2 = ("C1", "L1", "D1", "S1")
 # URA index -> upper accuracy bound, m (IS-GPS-200 20.3.3.3.1.3); index 15 = no accuracy prediction.
 _URA_M = (2.4, 3.4, 4.85, 6.85, 9.65, 13.65, 24.0, 48.0, 96.0, 192.0, 384.0, 768.0, 1536.0,
@@ -58,6 +66,8 @@ class RinexObs:
     approx_ecef_m: tuple[float, float, float] | None
     interval_s: float | None
     epochs: list[GnssEpoch] = field(default_factory=list)
+    signals: dict[str, tuple[str, ...]] = field(default_factory=dict)   # system -> signals read, preference order
+    glonass_k: dict[int, int] = field(default_factory=dict)             # slot -> frequency channel
     rejected: dict[str, int] = field(default_factory=lambda: {"epoch": 0, "sat": 0, "event": 0})
 
 
@@ -65,7 +75,8 @@ class RinexObs:
 class RinexNav:
     ephemerides: list[KeplerEphemeris] = field(default_factory=list)
     iono: KlobucharIono | None = None
-    rejected: int = 0
+    rejected: int = 0                                     # malformed records
+    skipped: dict[str, int] = field(default_factory=dict)  # records not read: system -> count
 
     def ephemeris_store(self) -> EphemerisStore:
         """A new EphemerisStore with this file's ephemerides and Klobuchar coefficients."""
@@ -128,8 +139,9 @@ def read_obs(path, receiver_id: str | None = None) -> RinexObs:
     if lines[0][20:21] not in ("O", "o"):
         raise RinexError(f"{path}:1: not an observation file (type {lines[0][20:21]!r})")
     marker, approx, interval = "", None, None
-    types_v3: list[str] = []
+    types_v3: dict[str, list[str]] = {}
     types_v2: list[str] = []
+    glo_k: dict[int, int] = {}
     i, ntypes_expected = 1, 0
     cur_sys = None
     while True:
@@ -151,10 +163,15 @@ def read_obs(path, receiver_id: str | None = None) -> RinexObs:
                 if ln[0] != " ":
                     cur_sys = ln[0]
                     ntypes_expected = int(ln[3:6])
-                    if cur_sys == "G":
-                        types_v3 = []
-                if cur_sys == "G":
-                    types_v3 += ln[7:60].split()
+                    types_v3[cur_sys] = []
+                if cur_sys is not None:
+                    types_v3[cur_sys] += ln[7:60].split()
+            elif label == "GLONASS SLOT / FRQ #":
+                body = ln[4:60]
+                for k in range(0, len(body.rstrip()), 7):
+                    item = body[k:k + 7].split()
+                    if len(item) == 2 and item[0][:1] == "R":
+                        glo_k[int(item[0][1:])] = int(item[1])
             elif label == "# / TYPES OF OBSERV":
                 if ln[:6].strip():
                     ntypes_expected = int(ln[:6])
@@ -163,11 +180,14 @@ def read_obs(path, receiver_id: str | None = None) -> RinexObs:
             raise RinexError(f"{path}:{i + 1}: malformed header line {label!r}") from None
         i += 1
     rx_id = receiver_id if receiver_id is not None else (marker or Path(path).stem)
-    out = RinexObs(version, marker, approx, interval)
+    out = RinexObs(version, marker, approx, interval, glonass_k=glo_k)
     if version >= 3.0:
-        if not types_v3:
-            raise RinexError(f"{path}: no GPS observation types in the header")
-        _read_body_v3(lines, i, types_v3, rx_id, out)
+        columns = _signal_columns(types_v3)
+        if not columns:
+            raise RinexError(f"{path}: no L1-band observation types of GPS, Galileo, BeiDou, QZSS or GLONASS "
+                             f"in the header")
+        out.signals = {sys_: tuple(sig for sig, _ in cols) for sys_, cols in columns.items()}
+        _read_body_v3(lines, i, columns, rx_id, out)
     else:
         if not types_v2 or len(types_v2) != ntypes_expected:
             raise RinexError(f"{path}: header lists {len(types_v2)} of {ntypes_expected} observation types")
@@ -183,25 +203,46 @@ def _obs_field(rec: str, k: int) -> tuple[float, int, str]:
     return (float(val) if val else NAN), (int(lli) if lli else 0), f[15:16]
 
 
-def _make_sat(prn: int, pr: float, cp: float, dop: float, snr: float, lli: int) -> SatObservation:
+def _make_sat(prn: int, pr: float, cp: float, dop: float, snr: float, lli: int, system: str = "G",
+              signal: str = "1C", glonass_k: int | None = None) -> SatObservation:
     return SatObservation(
         prn=prn, pseudorange_m=pr, carrier_phase_cyc=cp, doppler_hz=dop, cn0_dbhz=snr,
         pr_valid=math.isfinite(pr) and pr > 0.0, cp_valid=math.isfinite(cp) and cp != 0.0,
-        half_cycle_resolved=not (lli & 2), slip=bool(lli & 1))
+        half_cycle_resolved=not (lli & 2), slip=bool(lli & 1), system=system, signal=signal,
+        glonass_k=glonass_k)
 
 
 def _l1_columns(types: list[str], wanted: tuple[str, ...]) -> list[int | None]:
     return [types.index(t) if t in types else None for t in wanted]
 
 
+def _signal_columns(types_v3: dict[str, list[str]]) -> dict[str, list[tuple[str, list[int | None]]]]:
+    """Per system, the preferred signals the header has (code and phase), each with the
+    columns of its C, L, D, S types; the header's own spelling (BeiDou 1I) read as the core's."""
+    out = {}
+    for system, types in types_v3.items():
+        if system not in _OBS_SYSTEMS:
+            continue
+        have = {}
+        for t in types:
+            if len(t) == 3 and t[0] in "CLDS":
+                have.setdefault(canonical_signal(system, t[1:]), {})[t[0]] = types.index(t)
+        cols = [(sig, [have[sig].get(k) for k in "CLDS"]) for sig in PREFERRED_SIGNALS[system]
+                if sig in have and "C" in have[sig] and "L" in have[sig]]
+        if cols:
+            out[system] = cols
+    return out
+
+
 def _epoch_from(week: int, tow: float, rx_id: str, sats: list[SatObservation], clock_reset=False) -> GnssEpoch:
     t_ns = int(round((week * SECONDS_PER_WEEK + tow) * 1e9))
-    sats.sort(key=lambda s: s.prn)
+    sats.sort(key=lambda s: (s.system != "G", s.sv))        # GPS first (as before), then by name
     return GnssEpoch(receiver_id=rx_id, gps_week=week, tow_s=tow, t_rx_ns=t_ns, sats=tuple(sats),
                      clock_reset=clock_reset)
 
 
-def _sat_from_fields(prn: int, rec: str, cols: list[int | None]) -> SatObservation | None:
+def _sat_from_fields(prn: int, rec: str, cols: list[int | None], system: str = "G", signal: str = "1C",
+                     glonass_k: int | None = None) -> SatObservation | None:
     vals, lli_cp = [], 0
     for j, c in enumerate(cols):
         if c is None:
@@ -213,11 +254,10 @@ def _sat_from_fields(prn: int, rec: str, cols: list[int | None]) -> SatObservati
             lli_cp = lli
     if all(math.isnan(v) for v in vals):
         return None
-    return _make_sat(prn, vals[0], vals[1], vals[2], vals[3], lli_cp)
+    return _make_sat(prn, vals[0], vals[1], vals[2], vals[3], lli_cp, system, signal, glonass_k)
 
 
-def _read_body_v3(lines: list[str], i: int, types: list[str], rx_id: str, out: RinexObs) -> None:
-    cols = _l1_columns(types, _L1_TYPES_V3)
+def _read_body_v3(lines: list[str], i: int, columns: dict, rx_id: str, out: RinexObs) -> None:
     n = len(lines)
     while i < n:
         ln = lines[i]
@@ -249,10 +289,20 @@ def _read_body_v3(lines: list[str], i: int, types: list[str], rx_id: str, out: R
                 out.rejected["epoch"] += 1
                 break
             i += 1
-            if rec[:1] != "G":
+            system = rec[:1]
+            cols = columns.get(system)
+            if cols is None:
                 continue
             try:
-                sat = _sat_from_fields(int(rec[1:3]), rec[3:], cols)
+                prn = int(rec[1:3])
+                k = out.glonass_k.get(prn) if system == "R" else None
+                if system == "R" and k is None:
+                    continue                     # a GLONASS slot without frequency channel
+                sat = None
+                for signal, c in cols:           # the first preferred signal with a phase or code
+                    sat = _sat_from_fields(prn, rec[3:], c, system, signal, k)
+                    if sat is not None and (sat.cp_valid or sat.pr_valid):
+                        break
             except ValueError:
                 out.rejected["sat"] += 1
                 continue
@@ -318,8 +368,9 @@ def read_nav(path) -> RinexNav:
     ftype = lines[0][20:21].upper()
     if ftype != "N":
         raise RinexError(f"{path}:1: not a GPS/mixed navigation file (type {ftype!r})")
-    if version >= 3.0 and lines[0][40:41] not in ("G", "M", " "):
-        raise RinexError(f"{path}:1: navigation file for system {lines[0][40:41]!r}, not GPS")
+    if version >= 3.0 and lines[0][40:41] not in _NAV_SYSTEMS + ("M", " "):
+        raise RinexError(f"{path}:1: navigation file for system {lines[0][40:41]!r}, not "
+                         f"GPS, Galileo, BeiDou, QZSS or mixed")
     alpha = beta = None
     i = 1
     while True:
@@ -359,17 +410,31 @@ def read_nav(path) -> RinexNav:
         while i < n and lines[i][:indent].strip() == "" and lines[i].strip():
             block.append(lines[i])
             i += 1
-        if v3 and ln[0] != "G":
+        system = ln[0] if v3 else "G"
+        if system not in _NAV_SYSTEMS:
+            out.skipped[system] = out.skipped.get(system, 0) + 1
             continue
         try:
-            out.ephemerides.append(_nav_record(block, v3))
+            eph = _nav_record(block, v3, system)
         except (ValueError, IndexError):
             out.rejected += 1
+            continue
+        if eph is None:                          # a Galileo F/NAV record: E5a clock, not for E1
+            out.skipped["E F/NAV"] = out.skipped.get("E F/NAV", 0) + 1
+            continue
+        out.ephemerides.append(eph)
     return out
 
 
-def _nav_record(block: list[str], v3: bool) -> KeplerEphemeris:
-    """One GPS record (8 lines) in RINEX 3.04 Table A6 / RINEX 2.11 Table A4 field order."""
+def _nav_record(block: list[str], v3: bool, system: str = "G") -> KeplerEphemeris | None:
+    """One record (8 lines) in RINEX 3.04 Tables A6 (GPS), A8 (Galileo), A10 (QZSS), A12
+    (BeiDou) / RINEX 2.11 Table A4 field order; None for a Galileo F/NAV record.
+
+    The four tables share the orbit fields' positions; they differ in the issue of data (GPS/QZSS
+    IODE, IODC; Galileo IODnav; BeiDou AODE, AODC), the group delays (TGD; BGD E5a/E1, E5b/E1;
+    TGD1, TGD2), the fit interval (GPS hours, QZSS flag) and the time scale of toc/toe/week
+    (BeiDou: BDT, converted here to GPS time, +14 s and +1356 weeks; Galileo: GST seconds are GPS
+    seconds and RINEX gives the week as the GPS week)."""
     if len(block) not in (8, 9):            # 9: some writers add a spare line
         raise ValueError("record of %d lines" % len(block))
     if v3:
@@ -392,22 +457,44 @@ def _nav_record(block: list[str], v3: bool) -> KeplerEphemeris:
      cuc, e, cus, sqrta,
      toe, cic, om0, cis,
      i0, crc, omega, omdot,
-     idot, _l2codes, _week, _l2p,
-     acc, health, tgd, iodc,
-     _ttm, fit, *_rest) = v + [NAN] * max(0, 30 - len(v))
+     idot, field_5b, _week, _l2p,
+     acc, health, field_6c, field_6d,
+     _ttm, field_7b, *_rest) = v + [NAN] * max(0, 30 - len(v))
     required = (af0, af1, af2, crs, dn, m0, cuc, e, cus, sqrta, toe, cic, om0, cis, i0, crc,
-                omega, omdot, idot, tgd)
+                omega, omdot, idot, field_6c)
     if not all(math.isfinite(x) for x in required):
         raise ValueError("missing ephemeris field")
+    tgd, tgd2, iodc = field_6c, 0.0, field_6d
+    fit_flag = 0
+    if system == "E":
+        sources = int(field_5b) if math.isfinite(field_5b) else 0
+        if not sources & 0b101:                  # neither I/NAV E1-B nor I/NAV E5b-I
+            return None
+        if not math.isfinite(field_6d):
+            raise ValueError("missing BGD(E5b,E1)")
+        tgd, tgd2, iodc = field_6d, field_6c, iode          # BGD(E1,E5b) for the I/NAV clock
+    elif system == "C":
+        if not math.isfinite(field_6d):
+            raise ValueError("missing TGD2")
+        tgd, tgd2, iodc = field_6c, field_6d, field_7b      # TGD1 (B1I), TGD2; AODC
+    # Fit interval: GPS RINEX 3 gives hours (0 = unknown -> 4 h), some writers the flag itself;
+    # QZSS gives the flag (0: 2 h), some writers hours.
+    elif system == "J":
+        fit_flag = 0 if (not math.isfinite(field_7b) or field_7b in (0.0, 2.0)) else 1
+    else:
+        fit_flag = 0 if (not math.isfinite(field_7b) or field_7b in (0.0, 4.0)) else 1
     # The week field goes with toe (RINEX 3.04 Table A6), but writers also give it modulo 1024
     # or as the week of transmission, which differs from toe's when toe lies just past a week
     # boundary. toe is within hours of toc, so the week of toe is the one that puts toe nearest
     # to the toc calendar date (RTKLIB does the same, ``adjweek``).
     toc_week, toc_tow = gps_time_from_calendar(*t)
+    if system == "C":                        # the calendar is BDT (BDT week 0 = GPS week 1356)
+        toc_week, toc_tow = normalize(toc_week, toc_tow + BDT_TO_GPST_S)
+        toe = toe + BDT_TO_GPST_S
+        if toe >= SECONDS_PER_WEEK:
+            toe -= SECONDS_PER_WEEK
     week = toc_week + round((toc_tow - toe) / SECONDS_PER_WEEK)
     toc_s = (toc_week - week) * SECONDS_PER_WEEK + toc_tow    # relative to the week of toe
-    # Fit interval: RINEX 3 gives hours (0 = unknown -> 4 h), some writers give the flag itself.
-    fit_flag = 0 if (not math.isfinite(fit) or fit in (0.0, 4.0)) else 1
     return KeplerEphemeris(
         prn=prn, week=week, toe_s=toe, toc_s=toc_s,
         iode=int(iode) if math.isfinite(iode) else -1, iodc=int(iodc) if math.isfinite(iodc) else -1,
@@ -415,4 +502,5 @@ def _nav_record(block: list[str], v3: bool) -> KeplerEphemeris:
         delta_n_rps=dn, idot_rps=idot, omega_dot_rps=omdot, cuc_rad=cuc, cus_rad=cus,
         crc_m=crc, crs_m=crs, cic_rad=cic, cis_rad=cis, af0_s=af0, af1_sps=af1, af2_sps2=af2,
         tgd_s=tgd, ura_index=ura_index_from_m(acc) if math.isfinite(acc) else 15,
-        health=int(health) if math.isfinite(health) else 0, fit_interval_flag=fit_flag)
+        health=int(health) if math.isfinite(health) else 0, fit_interval_flag=fit_flag,
+        system=system, tgd2_s=tgd2)
