@@ -36,8 +36,9 @@ MARKER = "# checksum-check"
 SEARCH = "drivers"
 # parser -> the module (a .py file or a package directory) that must hold at least one marked line
 REQUIRED = {"UBX": "drivers/gnss/ubx", "Ashtech": "drivers/gnss/ashtech",
-            "NMEA sentences": "drivers/gnss/nmea_scan", "IMU bridge": "drivers/imu/bridge"}
-FUZZ_TESTS = ("tests/test_gnss_fuzz.py", "tests/test_imu_fuzz.py")
+            "NMEA sentences": "drivers/gnss/nmea_scan", "RTCM3 frames": "drivers/gnss/rtcm3_scan",
+            "IMU bridge": "drivers/imu/bridge"}
+FUZZ_TESTS = ("tests/test_gnss_fuzz.py", "tests/test_imu_fuzz.py", "tests/test_rtcm3.py")
 
 
 @dataclass(frozen=True)

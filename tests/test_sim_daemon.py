@@ -22,7 +22,7 @@ from sim.source import TRUTH
 from sim.world import WorldSource
 
 DURATION_S = 60.0
-ERROR_KEYS = ("crc_errors", "resyncs", "skipped_bytes", "bad_version", "bad_length", "bad_class",
+ERROR_KEYS = ("crc_errors", "resyncs", "skipped_bytes", "bad_version", "bad_length", "bad_class", "false_headers",
               "layout_mismatch", "ascii_format", "mca_epochs_incomplete", "mca_no_time", "bad_records",
               "bad_dlc", "unknown_sensor", "foreign", "lnav_parity", "lnav_preamble", "lnav_length",
               "lnav_subframe_id", "lnav_sets_inconsistent", "lnav_values", "slips")

@@ -291,13 +291,13 @@ def test_resynchronises_after_garbage_and_false_headers():
         + b"$GNTXT,01,01,02,hello*31\r\n" + good[3][:-1] + b"\x00" + good[4] + mon_8191 + good[5]
     p = ubx.UbxParser()
     out = p.feed(stream)
-    assert [f.msg_id for f in out] == [0, 1, 2, 4]
-    # good[5] is held back behind the false 8 KiB MON header until enough bytes have come
-    out += p.feed(b"\x00" * 8200)
+    # good[5] is not held back behind the false 8 KiB MON header: it is whole, so the header
+    # was false (issue 14: six bytes stalled a receiver for 18 s)
     assert [f.msg_id for f in out] == [0, 1, 2, 4, 5]
     c = p.counters
-    assert c["bad_length"] == 1 and c["bad_class"] == 1 and c["crc_errors"] == 2
-    assert c["nmea"] == 1 and c["skipped_bytes"] > 8200 and c["resyncs"] >= 3
+    assert c["bad_length"] == 1 and c["bad_class"] == 1 and c["crc_errors"] == 1 and c["false_headers"] == 1
+    assert c["nmea"] == 1 and c["resyncs"] >= 3
+    assert c["bytes"] == sum(len(good[k]) for k in (0, 1, 2, 4, 5)) + c["skipped_bytes"] + len(b"$GNTXT,01,01,02,hello*31\r\n")
 
 
 def test_byte_by_byte_equals_whole():

@@ -17,6 +17,7 @@ from pyubx2 import ERR_IGNORE, ERR_LOG, NMEA_PROTOCOL, RTCM3_PROTOCOL, UBX_PROTO
 
 from core.frames import GnssEpoch, ReceiverPosition
 from drivers.gnss import ubx
+from drivers.gnss.crc24q import crc24q_bytes
 
 HEAD = Path(__file__).parent / "data" / "ubx_f9p_walk" / "gnss_1730_head.ubx"
 
@@ -48,12 +49,15 @@ def real_frames() -> list[bytes]:
 TRAP = b"\x00\x11$GP\xff\xfe\x80\x0a" + bytes(20)
 
 
-def mixed_stream(frames: list[bytes]) -> bytes:
+def mixed_stream(frames: list[bytes], whole: list | None = None) -> bytes:
+    """The frames with RTCM3 frames (whole ones appended to ``whole``) and stray text between."""
     out = bytearray()
     for k, f in enumerate(frames):
         out += f
         if k % 3 == 0:
             out += rtcm3(1077, TRAP)                       # a whole RTCM3 frame
+            if whole is not None:
+                whole.append(rtcm3(1077, TRAP))
         if k % 4 == 1:
             out += rtcm3(1005, TRAP)[1:]                  # one whose first byte was lost
         if k % 5 == 2:
@@ -63,20 +67,23 @@ def mixed_stream(frames: list[bytes]) -> bytes:
 
 def test_crc24q_check_value():
     assert crc24q(b"123456789") == 0xCDE703                # the CRC-24Q catalogue check value
+    assert crc24q_bytes(b"123456789") == crc24q(b"123456789")     # the project's one CRC-24Q
 
 
 def test_rtcm3_mixed_stream_loses_no_ubx_frame():
     frames = real_frames()
     clean = ubx.UbxParser("a").feed(b"".join(frames))
     assert sum(isinstance(f, GnssEpoch) for f in clean) > 5 and any(isinstance(f, ReceiverPosition) for f in clean)
-    data = mixed_stream(frames)
+    whole: list[bytes] = []
+    data = mixed_stream(frames, whole)
     for read in (1, 7, 4096, len(data)):
         p = ubx.UbxParser("a")
         got = [f for k in range(0, len(data), read) for f in p.feed(data[k:k + read])]
         assert got == clean
         c = p.counters
         assert c["frames"] == len(frames) and c["crc_errors"] == 0
-        assert c["skipped_bytes"] == len(data) - sum(map(len, frames))
+        assert c["rtcm3"] == len(whole) and c["rtcm3_bytes"] == sum(map(len, whole))
+        assert c["skipped_bytes"] == len(data) - sum(map(len, frames)) - c["rtcm3_bytes"]
     framer = ubx.UbxFramer()
     assert [ubx.encode_frame(*f) for f in framer.feed(data)] == frames
 

@@ -36,6 +36,7 @@ pyubx2's (``U1`` ``I1`` ``X1`` ``U2`` ... ``R8``) plus ``S<n>`` for n raw bytes 
 from __future__ import annotations
 
 import struct
+from dataclasses import dataclass
 
 # ---- identities ------------------------------------------------------------------------------
 
@@ -177,19 +178,41 @@ NAV_PVT_LEN = NAV_PVT_STRUCT.size
 AID_EPH_LENGTHS = (AID_EPH_HEAD_STRUCT.size, AID_EPH_HEAD_STRUCT.size + AID_EPH_WORDS_STRUCT.size)   # 8, 104
 
 
-# ---- payload lengths -----------------------------------------------------------------------------
+# ---- payload lengths: the rules as a table ----------------------------------------------------
+
+@dataclass(frozen=True)
+class LengthRule:
+    """The payload lengths a message can have: ``fixed + k * block`` bytes with ``0 <= k <=
+    most`` (``block`` 0: exactly ``fixed``), or one of ``extra``."""
+
+    fixed: int
+    block: int = 0
+    most: int = 0
+    extra: tuple[int, ...] = ()
+
+    def allows(self, length: int) -> bool:
+        if length in self.extra:
+            return True
+        k, rest = divmod(length - self.fixed, self.block) if self.block else (0, length - self.fixed)
+        return rest == 0 and 0 <= k <= self.most
+
+
+# every message the parser decodes; a frame of one of them with another length is not a frame
+# (counted ``bad_length`` before its payload is waited for, so a corrupted length field holds
+# nothing back). Other messages may have any length up to framing.MAX_PAYLOAD.
+LENGTH_RULES: dict[tuple[int, int], LengthRule] = {
+    MSGIDS["RXM-RAWX"]: LengthRule(RAWX_HEAD_STRUCT.size, RAWX_MEAS_STRUCT.size, 255),    # numMeas U1
+    MSGIDS["RXM-SFRBX"]: LengthRule(SFRBX_HEAD_STRUCT.size, 4, SFRBX_MAX_WORDS),
+    MSGIDS["NAV-PVT"]: LengthRule(NAV_PVT_LEN),
+    MSGIDS["ACK-ACK"]: LengthRule(ACK_STRUCT.size),
+    MSGIDS["ACK-NAK"]: LengthRule(ACK_STRUCT.size),
+    MSGIDS["AID-EPH"]: LengthRule(AID_EPH_HEAD_STRUCT.size, AID_EPH_WORDS_STRUCT.size, 1,
+                                  extra=(0, 1)),                      # 0, 1: polls (host -> receiver)
+}
+
 
 def length_possible(cls: int, mid: int, length: int) -> bool:
-    """Whether a payload length fits the layout of a message the parser decodes (checked
-    before waiting for the payload, so a corrupted length does not hold the stream back)."""
-    if cls == CLS_RXM and mid == ID_RXM_RAWX:
-        return length >= RAWX_HEAD_STRUCT.size and (length - RAWX_HEAD_STRUCT.size) % RAWX_MEAS_STRUCT.size == 0
-    if cls == CLS_RXM and mid == ID_RXM_SFRBX:
-        return SFRBX_HEAD_STRUCT.size <= length <= SFRBX_HEAD_STRUCT.size + 4 * SFRBX_MAX_WORDS and length % 4 == 0
-    if cls == CLS_NAV and mid == ID_NAV_PVT:
-        return length == NAV_PVT_LEN
-    if cls == CLS_ACK:
-        return length == ACK_STRUCT.size
-    if cls == CLS_AID and mid == ID_AID_EPH:
-        return length in (0, 1) + AID_EPH_LENGTHS          # 0, 1: polls (host -> receiver)
-    return True
+    """Whether a payload length fits the rule of its message (:data:`LENGTH_RULES`; any length
+    for a message without one)."""
+    rule = LENGTH_RULES.get((cls, mid))
+    return rule is None or rule.allows(length)
