@@ -10,9 +10,10 @@ the first subframes of a truncated SFRBX set), and what each good message must d
 Chance frames: a damaged frame completed by the bytes that follow it can pass its checksum by
 chance (a 16-bit UBX or Ashtech sum: about once in 65536). An independent check in this file
 (its own Fletcher, XOR and word sums, its own sentence rule) finds every place in the stream
-where a frame or sentence that the generator did not write would pass; only the written frames
-overlapping such a place may then be lost, and only such a place may add a frame. In every other
-stream (all but a few in a thousand) the properties are exact:
+where a frame or sentence that the generator did not write would pass. In such a stream (about
+8 in 1000 of the slow run's 10^5) only this is checked: every written frame and good message
+that does not overlap such a place comes out, in order. In every other stream the properties
+are exact:
 
 * no exception, every byte counted: bytes = written frame bytes + sentence bytes + skipped bytes;
 * the result does not depend on how the stream is cut into reads;
@@ -21,7 +22,7 @@ stream (all but a few in a thousand) the properties are exact:
   order (each with its decoded content: epoch time and satellites, position, ephemeris id, ACK).
 
 A parser whose checksum check is disabled accepts the damaged frames and fails the last property;
-``analysis/mutation_probe.py`` shows it per checksum line (marked ``# checksum-check``).
+``tests/mutation_probe.py`` shows it per checksum line (marked ``# checksum-check``).
 """
 
 from __future__ import annotations
