@@ -46,7 +46,8 @@ yaw_rate_dps = -20.0
 """
 
 WINDOW_S = 10.0
-TRUTH_EVERY = round(265.0 / 50.0)                      # sim.basic: a truth row every 5th tick
+TRUTH_EVERY = round(265.0 / 50.0)                      # sim.yaw_profile: a truth row every 5th tick
+CLOCK_SETTLE_S = 2.0           # the IMU clock fit's first blocks (block_s = 1 s, drivers/imu/clock.py)
 
 
 def test_sim_daemon_zenoh_truth_and_replay(tmp_path, free_port, write_config, compass):
@@ -89,7 +90,9 @@ def test_sim_daemon_zenoh_truth_and_replay(tmp_path, free_port, write_config, co
     seqs = [a["seq"] for a in att]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))   # every loop step published and seen
     t = np.array([a["t_mono_ns"] for a in att], dtype=np.int64)
-    assert np.all(np.diff(t) > 0)
+    # nondecreasing, not increasing: until the clock fit has its first block, samples that arrive
+    # together are mapped to at most their read time (drivers/imu/clock.py), so a few can share it
+    assert np.all(np.diff(t) >= 0)
     sel = t <= t[0] + int(WINDOW_S * 1e9)
     t, yaw = t[sel], np.unwrap(np.array([a["yaw_deg"] for a in att])[sel], period=360.0)
     rows = [json.loads(l) for l in truth_path.read_text().splitlines()]
@@ -99,12 +102,13 @@ def test_sim_daemon_zenoh_truth_and_replay(tmp_path, free_port, write_config, co
     # the simulator's tick period from its truth file (a row every TRUTH_EVERY ticks, t_s exact)
     tick_ns = (rows[-1]["t_s"] - rows[0]["t_s"]) * 1e9 / (TRUTH_EVERY * (len(rows) - 1))
     assert tick_ns == pytest.approx(1e9 / 265.0, rel=1e-9)
-    # one sample per simulated tick over the window: the samples' times (the bridge clock mapped
-    # to the host clock) span as many ticks as samples were published; 2 ticks for the clock
-    # fit's steps at block ends
-    span_ticks = (t[-1] - t[0]) / tick_ns
-    print(f"\n{len(t)} samples over {span_ticks:.2f} simulated ticks ({WINDOW_S} s)")
-    assert abs(span_ticks - (len(t) - 1)) <= 2
+    # one sample per simulated tick over the window: once the clock fit has settled (its first
+    # blocks), the samples' times (the bridge clock mapped to the host clock) span as many ticks
+    # as samples were published; 2 ticks for the fit's steps at block ends
+    ts = t[t >= t[0] + int(CLOCK_SETTLE_S * 1e9)]
+    span_ticks = (ts[-1] - ts[0]) / tick_ns
+    print(f"\n{len(ts)} samples over {span_ticks:.2f} simulated ticks ({WINDOW_S - CLOCK_SETTLE_S} s)")
+    assert abs(span_ticks - (len(ts) - 1)) <= 2
     assert len(t) - 1 >= WINDOW_S * 1e9 / tick_ns - 2
     truth_at = np.interp(t - tt[0], tt - tt[0], ty)
     err = yaw - truth_at
