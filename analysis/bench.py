@@ -19,6 +19,7 @@ BENCHES: dict[str, str] = {
     "parsers": "analysis.bench_parsers",
     "imu": "analysis.bench_imu",
     "attitude": "analysis.bench_attitude",
+    "fixer": "analysis.bench_fixer",
 }
 
 

@@ -3,7 +3,7 @@
 Problems: single-epoch GPS L1 short-baseline float solutions ("gnss" in
 shared/reference/ambiguity-notes.md: phase 3 mm, code 0.3 m, elevation weighting), 20
 problems per n with satellites at random azimuth / elevation (n + 1 satellites for n DDs;
-a real GPS sky has too few for n = 15, 20), a 0.2 m baseline. Rows:
+a real GPS sky has too few for n = 15, 20; n = 25 is a four-system sky), a 0.2 m baseline. Rows:
 
 * ``lambda n=..`` -- :func:`core.gnss.ambiguity.lambda_search`, m = 2 (goal: within 1.5x of RTKLIB's
   C ``lambda()``: 3.2, 12.7, 37.0, 74.6 us for n = 6, 10, 15, 20 on this kind of machine);
@@ -56,7 +56,7 @@ def run(quick: bool = False) -> list[dict]:
         mlambda = None
     reps, count = (3, 4) if quick else (50, 20)
     rows = []
-    for n in (6, 10, 15, 20):
+    for n in (6, 10, 15, 20, 25):
         probs = problems(n, count, seed=n)
         t_plain, t_cons, t_py, nodes_plain, nodes_cons = [], [], [], [], []
         for pr, yaw, pitch in probs:
@@ -73,9 +73,10 @@ def run(quick: bool = False) -> list[dict]:
             if mlambda is not None:
                 t_py.append(best_us(lambda: mlambda(pr.a_hat, pr.Q, ncands=2), max(1, reps // 10)))
         plain = float(np.mean(t_plain))
-        rows.append({"name": f"lambda n={n}", "value": plain, "unit": "us",
-                     "rtklib_us": RTKLIB_GNSS_US[n], "x_rtklib": plain / RTKLIB_GNSS_US[n],
-                     "nodes_median": float(np.median(nodes_plain))})
+        row = {"name": f"lambda n={n}", "value": plain, "unit": "us"}
+        if n in RTKLIB_GNSS_US:
+            row.update(rtklib_us=RTKLIB_GNSS_US[n], x_rtklib=plain / RTKLIB_GNSS_US[n])
+        rows.append({**row, "nodes_median": float(np.median(nodes_plain))})
         rows.append({"name": f"constrained n={n}", "value": float(np.mean(t_cons)), "unit": "us",
                      "nodes_median": float(np.median(nodes_cons))})
         if t_py:

@@ -336,17 +336,24 @@ class GnssSimulator:
                       "b": np.asarray(off, float) + np.array([p.baseline_m, 0.0, 0.0])}
         self.rx = {"a": p.a, "b": p.b}
         self.clock = {r: _Clock(self.rx[r].clock, stream(seed, f"clock.{r}")) for r in "ab"}
-        self.noise_rng = {r: stream(seed, f"noise.{r}") for r in "ab"}
-        self.mp_rng = stream(seed, "multipath")
-        self.lock_rng = stream(seed, "locks")
-        self.event_rng = stream(seed, "events")
+        # Random streams per system (GPS keeps the names it always had), so flying more systems
+        # leaves the GPS observables of a scenario as they are.
+        letters = p.system_letters
+
+        def streams_of(name):
+            return {q: stream(seed, name if q == "G" else f"{name}.{q}") for q in letters}
+
+        self.noise_rng = {r: streams_of(f"noise.{r}") for r in "ab"}
+        self.mp_rng = streams_of("multipath")
+        self.lock_rng = streams_of("locks")
+        self.event_rng = streams_of("events")
         self.out_rng = stream(seed, "output")
         svs = [q for q in self.con.svs() if q[0] in p.system_letters]
         self.svs = svs
-        cn0_rng = stream(seed, "cn0")
-        self.cn0_offset = {sv: cn0_rng.standard_normal() * p.noise.cn0_sat_sd_db for sv in svs}
+        cn0_rng = streams_of("cn0")
+        self.cn0_offset = {sv: cn0_rng[sv[0]].standard_normal() * p.noise.cn0_sat_sd_db for sv in svs}
         # multipath GM states (unit variance) per antenna and satellite: [phase, code]
-        self.mp = {(r, sv): self.mp_rng.standard_normal(2) for r in "ab" for sv in svs}
+        self.mp = {(r, sv): self.mp_rng[sv[0]].standard_normal(2) for r in "ab" for sv in svs}
         self.locks: dict[str, dict[str, _Lock]] = {"a": {}, "b": {}}
         self.visible_since: dict[str, dict[str, float]] = {"a": {}, "b": {}}
         self.pos_err = {r: np.zeros(3) for r in "ab"}
@@ -380,13 +387,15 @@ class GnssSimulator:
     def _outage(self, receiver: str, t_s: float) -> bool:
         return any(receiver in ev.receivers and ev.t_start_s <= t_s < ev.t_end_s for ev in self.p.outages)
 
-    def _new_lock(self, t_s: float, pr_m: float, phase_wo_n_cyc: float, warm: bool, lam_m: float) -> _Lock:
+    def _new_lock(self, t_s: float, pr_m: float, phase_wo_n_cyc: float, warm: bool, lam_m: float,
+                  system: str = "G") -> _Lock:
         p = self.p
-        k = int(self.lock_rng.integers(-p.ambiguity_offset_max_cyc, p.ambiguity_offset_max_cyc + 1))
+        rng = self.lock_rng[system]
+        k = int(rng.integers(-p.ambiguity_offset_max_cyc, p.ambiguity_offset_max_cyc + 1))
         n = int(round(pr_m / lam_m - phase_wo_n_cyc)) + k
-        lock = _Lock(t_s - (self.lock_rng.uniform(100.0, 1000.0) if warm else 0.0), n)
+        lock = _Lock(t_s - (rng.uniform(100.0, 1000.0) if warm else 0.0), n)
         if not warm and p.half_cycle_probability > 0.0:
-            if self.lock_rng.random() < p.half_cycle_probability:
+            if rng.random() < p.half_cycle_probability:
                 lock.half_cyc = 0.5
             lock.half_until_s = t_s + p.half_cycle_resolve_s
         return lock
@@ -422,7 +431,7 @@ class GnssSimulator:
             sats: list[SatObservation] = []
             subs: dict[str, bool] = {}
             geo_deg: dict[str, tuple[float, float]] = {}
-            rng = self.noise_rng[r]
+            rngs = self.noise_rng[r]
             dt_epoch = t_r - self.t_prev[r] if math.isfinite(self.t_prev[r]) else 1.0 / p.rate_hz
             for sv in self.svs:
                 eph = self.con.ephemeris(sv, w_r, tow_r)
@@ -430,6 +439,7 @@ class GnssSimulator:
                     continue
                 signal = PREFERRED_SIGNALS[eph.system][0]
                 lam = wavelength_m(eph.system, signal)
+                rng, mp_rng, event_rng = rngs[eph.system], self.mp_rng[eph.system], self.event_rng[eph.system]
                 key = (sv, k)
                 if key not in geo_cache:
                     geo_cache[key] = SatTrack(eph, w_r, tow_r - 0.075)
@@ -440,7 +450,7 @@ class GnssSimulator:
                 az = math.atan2(enu[0], enu[1]) % TWO_PI
                 # multipath GM step (phase, code), kept running for every satellite
                 phi = math.exp(-dt_epoch / nz.multipath_tau_s)
-                self.mp[(r, sv)] = phi * self.mp[(r, sv)] + math.sqrt(1.0 - phi * phi) * self.mp_rng.standard_normal(2)
+                self.mp[(r, sv)] = phi * self.mp[(r, sv)] + math.sqrt(1.0 - phi * phi) * mp_rng.standard_normal(2)
                 vis = self.con.visible(az, el) and not outage and not self._lost(r, sv, t_r)
                 locks, since = self.locks[r], self.visible_since[r]
                 if not vis:
@@ -480,20 +490,20 @@ class GnssSimulator:
                 lock = locks.get(sv)
                 slip = False
                 if lock is None:
-                    lock = locks[sv] = self._new_lock(t_r, pr, phase_wo_n, self.first, lam)
+                    lock = locks[sv] = self._new_lock(t_r, pr, phase_wo_n, self.first, lam, eph.system)
                     slip = not self.first
                 else:
                     for ev in p.slips:
                         if ev.receiver == r and ev.sv == sv and self.t_prev[r] < ev.t_s <= t_r:
-                            cyc = ev.cycles or int(self.event_rng.choice([-3, -2, -1, 1, 2, 3]))
+                            cyc = ev.cycles or int(event_rng.choice([-3, -2, -1, 1, 2, 3]))
                             lock.n_cyc += cyc
                             slipped[r].append(sv)
                             if ev.flagged:
                                 lock.start_s = t_r
                                 slip = True
                     if p.random_slips_per_hour > 0.0 and \
-                            self.event_rng.random() < p.random_slips_per_hour * dt_epoch / 3600.0:
-                        lock.n_cyc += int(self.event_rng.choice([-2, -1, 1, 2]))
+                            event_rng.random() < p.random_slips_per_hour * dt_epoch / 3600.0:
+                        lock.n_cyc += int(event_rng.choice([-2, -1, 1, 2]))
                         lock.start_s = t_r
                         slipped[r].append(sv)
                         slip = True

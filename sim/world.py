@@ -140,6 +140,22 @@ class WorldSource:
         # the devices that answer before a run has begun (they track no satellite yet)
         self._idle_receivers = simulated_receivers(sc, _Sky(None, *sc.scenario.start_week_tow()))
         self._now_s = 0.0                         # scenario time of the latest event yielded
+        # In-memory users (analysis.ttff) set this to receive the systems the byte streams do not
+        # carry yet (module note above _gps_only): the simulated epochs, by receiver and time tag.
+        self.keep_epochs = False
+
+    # ---- in-memory access to what the byte streams leave out ----
+    def simulated_epoch(self, receiver: str, week: int, tow_s: float):
+        """The simulated epoch (every system flown) of ``receiver`` with this time tag, once
+        (None if not kept or already taken); requires ``keep_epochs``."""
+        if self._gen is None:
+            return None
+        return self._gen.kept.pop((receiver, week, round(tow_s * 1000.0)), None)
+
+    def ephemerides(self) -> list:
+        """The ephemerides of every system flown (those of the other systems than GPS have no
+        byte stream yet: an in-memory user hands them on itself)."""
+        return list(self._gen.con.ephemerides) if self._gen is not None else []
 
     # ---- runner interface ----
     def on_input(self, port: str, data: bytes) -> None:
@@ -154,6 +170,7 @@ class WorldSource:
     def events(self, t0_ns: int, duration_s: float | None = None) -> Iterator[SimEvent]:
         duration = self.duration_s if duration_s is None else duration_s
         gen = self._gen = _Generator(self.sc, self.scenario_dir, t0_ns)
+        gen.kept = {} if self.keep_epochs else None
         heap: list = []
         seq = 0
         block = 0
@@ -222,6 +239,7 @@ class _Generator:
         # ---- GNSS ports ----
         self.rx_ports = {r: _Port(f"gnss_{r}", getattr(sc.gnss, r).baudrate) for r in "ab"}
         self.receivers = simulated_receivers(sc, _Sky(self.con, self.week0, self.tow0))
+        self.kept: dict | None = None            # WorldSource.keep_epochs: (receiver, week, tow ms) -> GnssEpoch
         self.gnss_pending: list[tuple[float, int, str, bytes]] = []
         self.n_msg = 0
         # GNSS messages of later blocks are ready no earlier than the block end plus this margin
@@ -337,6 +355,9 @@ class _Generator:
             out.append(SimEvent(self._ns(eo.truth.t_s), TRUTH,
                                 truth_rows.encode_row(truth_rows.epoch_row(self._ns(eo.truth.t_s), eo.truth))))
             for r in "ab":
+                if self.kept is not None:
+                    ep = eo.epochs[r]
+                    self.kept[(r, ep.gps_week, round(ep.tow_s * 1000.0))] = ep
                 e = SimulatedEpoch(eo.truth.t_s, eo.truth.index / p.rate_hz, eo.t_out_s[r], _gps_only(eo.epochs[r]),
                                    eo.positions[r], _gps_prns(eo.el_az_deg[r]), _gps_prns(eo.half_sub[r]))
                 for data in self.receivers[r].epoch_messages(e):

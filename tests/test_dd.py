@@ -11,6 +11,7 @@ import pytest
 from core.constants import LAMBDA_L1_M
 from core.frames import GnssEpoch, SatObservation
 from core.gnss.dd import DdBuilder, DdParams, SlipDetector, dd_covariance, pair_epochs
+from core.gnss.engine import GnssEngine
 from core.gnss.orbit import EphemerisStore
 from core.gnss.signals import wavelength_m
 from core.params import ParamError
@@ -291,3 +292,19 @@ def test_phase_sigma_per_system(world_all):
             DdParams(sigma_phase_scale=bad)
     assert from_dict({"gnss_dd": {"sigma_phase_scale": {"beidou": 1.7}}}).section("gnss_dd").sigma_phase_scale \
         == {"beidou": 1.7}
+
+
+def test_engine_counts_observations_and_ephemerides_per_system(world_all):
+    store, ephs, amb_a, amb_b = world_all
+    eng = GnssEngine()
+    for e in ephs:
+        eng.on_frame(e)
+    ea, eb = pair(ephs, WEEK, T0, R_ENU, amb_a=amb_a, amb_b=amb_b)
+    (ev,) = eng.on_frame(_with_glonass(ea)) + eng.on_frame(_with_glonass(eb))
+    st = eng.status()
+    want = {n: sum(e.system == s for e in ephs) for n, s in (("gps", "G"), ("galileo", "E"), ("beidou", "C"),
+                                                            ("qzss", "J"))}
+    assert st["observations_by_system"]["a"] == {**want, "glonass": 2} == st["observations_by_system"]["b"]
+    assert st["ephemerides_by_system"] == want
+    assert ev.satellites_by_system == {s: sum(e.system == s for e in ephs) for s in "CEGJ"}
+    assert ev.tracked_by_system["R"] == 2 and ev.n_sats == len(ephs)

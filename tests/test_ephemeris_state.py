@@ -13,6 +13,8 @@ from core.frames import GnssEpoch
 from core.fusion import Fusion, SyncLink
 from core.gnss.engine import GnssEngine
 from core.gnss.fusion_params import FusionParams
+from analysis.shared_data import real_data
+from drivers.gnss.rinex import read_nav
 from tests.test_aid_eph import _sim_ephemeris
 
 
@@ -67,3 +69,26 @@ def test_a_state_file_of_the_gps_only_era_still_loads():
     assert why.endswith("; 1 saved ephemerides ignored (bad fields)")
     assert [(r.system, r.prn) for r in f._ephemerides.restored] == [("G", e.prn), ("E", e.prn)]
     assert f._ephemerides.restored[0] == dataclasses.replace(e, t_rx_ns=0)
+
+
+def test_every_system_is_saved_and_restored():
+    """The real mixed navigation file through save -> JSON -> restore: at the first epoch the
+    restored store selects the same ephemerides of GPS, Galileo, BeiDou and QZSS as the original
+    (at most two per satellite are kept), and the status counts them per system."""
+    nav = read_nav(real_data("septentrio_2rx_1m_static_matrtklib", "base.nav"))
+    f1 = _fusion()
+    for e in nav.ephemerides:
+        f1.on_gnss(e, 0)
+    state = json.loads(json.dumps(f1.persistent_state()))
+    assert {d.get("system") for d in state["ephemerides"]} == {"G", "E", "C", "J"}
+    f2 = _fusion()
+    assert f2.restore_persistent_state(state) == ""
+    week, tow = 2320, 116500.0
+    f2.on_gnss(GnssEpoch("a", week, tow, 0, ()), 0)
+    s1, s2 = f1.link.engine.front.store, f2.link.engine.front.store
+    used = [sv for sv in s1.svs() if s1.select(sv, week, tow) is not None]
+    assert {sv[0] for sv in used} == {"G", "E", "C", "J"} and len(used) >= 50
+    for sv in used:
+        assert s2.select(sv, week, tow) == s1.select(sv, week, tow)
+    counts = f2.link.engine.status()["ephemerides_by_system"]
+    assert set(counts) == {"gps", "galileo", "beidou", "qzss"} and counts["beidou"] >= 25

@@ -15,6 +15,7 @@ import pytest
 from core.constants import LAMBDA_L1_M
 from core.gnss.dd import DdBuilder, DdParams
 from core.gnss.fixed_baseline import solve_fixed
+from service.config import ConfigError
 from sim.scenario import load_scenario
 from sim.world import _Generator
 
@@ -204,3 +205,41 @@ def test_outage_scenario_drops_gnss_from_200_to_500_s():
     rows = [gen.gnss.epoch(k) for k in range(506)]
     n = [min(r.truth.n_sats.values()) for r in rows]
     assert min(n[:200]) >= 5 and max(n[201:500]) == 0 and n[505] >= 5
+
+
+# ---- several systems ----------------------------------------------------------------------------
+
+ALL = ["gps", "galileo", "beidou", "qzss"]
+
+
+def test_every_system_flown_is_integer_plus_noise_on_its_own_wavelength():
+    """GPS, Galileo E1, BeiDou B1I and QZSS L1: each DD (against the system's own reference) is
+    the truth baseline over the row's wavelength plus the truth integer plus noise, BeiDou's on
+    0.192 m; the GPS observables are those of the GPS-only scenario (streams per system)."""
+    gen = _gen(duration_s=20.0, systems=ALL)
+    count = 0
+    for dd, eo, n in _dd_series(gen, 21):
+        assert set(dd.refs) == {"G", "E", "C", "J"} and dd.n >= 30
+        res = dd.phase_cyc - dd.h_cyc_per_m @ eo.truth.baseline_enu_m
+        assert np.array_equal(np.round(res), n), (eo.truth.index, res - n)
+        assert np.std(res - n) < 0.06
+        lam = {q[0]: w for q, w in zip(dd.svs, dd.wavelength_m)}
+        assert lam["C"] == pytest.approx(0.192039486, abs=1e-9) and lam["G"] == LAMBDA_L1_M
+        count += 1
+    assert count == 21
+    e_all = _gen(duration_s=5.0, systems=ALL).gnss.epoch(0)
+    e_gps = _gen(duration_s=5.0).gnss.epoch(0)
+    for r in "ab":
+        assert tuple(s for s in e_all.epochs[r].sats if s.system == "G") == e_gps.epochs[r].sats
+        assert {s.signal for s in e_all.epochs[r].sats if s.system == "C"} == {"2I"}
+
+
+def test_systems_and_events_of_other_systems_are_checked():
+    with pytest.raises(ConfigError, match="gnss.systems"):
+        load_scenario({"gnss": {"systems": ["gps", "glonass"]}})
+    with pytest.raises(ConfigError, match="prn"):
+        load_scenario({"gnss": {"slips": [{"t_s": 1.0, "receiver": "a", "prn": 40, "system": "galileo"}]}})
+    gen = _gen(systems=ALL, slips=[{"t_s": 5.5, "receiver": "b", "prn": 6, "system": "beidou", "cycles": 3}])
+    rows = [gen.gnss.epoch(k) for k in range(8)]
+    assert rows[6].truth.slips["b"] == ["C06"]
+    assert rows[6].truth.dd_cycles["C06"] - rows[5].truth.dd_cycles["C06"] == -3

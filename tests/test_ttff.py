@@ -112,3 +112,21 @@ def test_recording_with_its_truth_file(tmp_path, capsys):
                 "--config", str(REPO / "config" / "sim.toml")]) == 0
     (row,) = json.loads(capsys.readouterr().out)
     assert row["starts"] >= 20 and row["fixes"] == row["starts"] and row["wrong_fixes"] == 0
+
+
+def test_simulated_scenario_with_every_system():
+    """A paper scenario flown with GPS, Galileo, BeiDou and QZSS, in memory: the byte streams
+    carry GPS, the other systems join the parsed epochs from the simulation (until their
+    encoders exist), their ephemerides with the first GPS one; every DD epoch has all four
+    systems, the truth judges every fix, and no accepted fix is wrong."""
+    systems = ("gps", "galileo", "beidou", "qzss")
+    exp = ttff.load_scenario(REPO / "sim" / "scenarios" / "paper-static.toml",
+                             ttff._config_with(str(REPO / "config" / "sim.toml"), {"systems": systems}),
+                             duration_s=12.0, systems=systems)
+    with_dd = [e for e in exp.epochs if e.dd is not None]
+    assert len(with_dd) >= 11 and all(set(e.dd.refs) == {"G", "E", "C", "J"} for e in with_dd)
+    sats = ttff.satellites_by_system(exp)
+    assert set(sats) == {"gps", "galileo", "beidou", "qzss"} and sum(sats.values()) >= 30
+    row = ttff.summarize("length+pitch+yaw", ttff.run_set(exp, "length+pitch+yaw", list(range(len(exp.epochs))), 1),
+                         exp)
+    assert row["fixes"] >= 5 and row["wrong_fixes"] == 0 and row["yaw_error_max_deg"] < 3.0

@@ -1,0 +1,57 @@
+"""``compass bench fixer``: the daemon's whole fixer step (``core.gnss.fixer.GnssFixer.update``:
+float filter, primary triple, Extended LAMBDA, acceptance, fixed baseline, integrity) per epoch
+on the real Septentrio pair, GPS alone and GPS + Galileo + BeiDou + QZSS at several masks (n =
+double differences). Rows: a new fixer at every epoch (the search, ``search``) and one fixer run
+through the recording (mostly tracking a fix, ``through``); mean and 99th percentile over the
+epochs, microseconds, one thread. The daemon's fixer thread has a 1 Hz slot (1e6 us).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from analysis.shared_data import real_data
+from core.gnss.dd import DdBuilder, DdParams, pair_epochs
+from core.gnss.fix_records import AttitudeHint
+from core.gnss.fixer import GnssFixer
+from core.gnss.fusion_params import FusionParams
+from core.gnss.signals import SYSTEM_LETTERS
+from core.gnss.ambiguity import warm_up
+from drivers.gnss.rinex import read_nav, read_obs
+
+CASES = ((("gps",), 10.0), (("gps", "galileo", "beidou", "qzss"), 10.0),
+         (("gps", "galileo", "beidou", "qzss"), 20.0), (("gps", "galileo", "beidou", "qzss"), 30.0))
+
+
+def run(quick: bool = False) -> list[dict]:
+    warm_up()
+    d = real_data("septentrio_2rx_1m_static_matrtklib")
+    store = read_nav(d / "base.nav").ephemeris_store()
+    a, b = read_obs(d / "base.obs", "a").epochs, read_obs(d / "rover.obs", "b").epochs
+    params = FusionParams(baseline_length_m=0.9902)
+    hint = AttitudeHint(0, math.radians(200.0), 0.0, 0.0, 0.0)
+    rows = []
+    for systems, mask in CASES:
+        builder = DdBuilder(store, DdParams(systems=systems, elevation_mask_deg=mask))
+        dds = [dd for dd in (builder.build(ea, eb) for ea, eb in pair_epochs(a, b)) if dd is not None]
+        dds = dds[:40] if quick else dds
+        n = int(np.median([dd.n for dd in dds]))
+        label = f"{''.join(SYSTEM_LETTERS[s] for s in systems)} mask {mask:g} n={n}"
+        search = []
+        for dd in dds:
+            f = GnssFixer(params, constraints="length+pitch+yaw")
+            t0 = time.perf_counter_ns()
+            f.update(dd, hint)
+            search.append((time.perf_counter_ns() - t0) / 1e3)
+        f, through = GnssFixer(params, constraints="length+pitch+yaw"), []
+        for dd in dds:
+            t0 = time.perf_counter_ns()
+            f.update(dd, hint)
+            through.append((time.perf_counter_ns() - t0) / 1e3)
+        for name, t in (("search", search), ("through", through)):
+            rows.append({"name": f"{name} {label}", "value": float(np.mean(t)), "unit": "us",
+                         "p99": float(np.percentile(t, 99)), "max": float(np.max(t)), "n": n})
+    return rows
