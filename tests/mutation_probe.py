@@ -37,7 +37,9 @@ SEARCH = "drivers"
 # parser -> the module (a .py file or a package directory) that must hold at least one marked line
 REQUIRED = {"UBX": "drivers/gnss/ubx", "Ashtech": "drivers/gnss/ashtech",
             "NMEA sentences": "drivers/gnss/nmea_scan", "RTCM3 frames": "drivers/gnss/rtcm3_scan",
-            "IMU bridge": "drivers/imu/bridge"}
+            "IMU bridge": "drivers/imu/bridge", "GPS/QZSS LNAV parity": "drivers/gnss/lnav",
+            "Galileo I/NAV CRC": "drivers/gnss/galileo_inav", "BeiDou D1/D2 BCH": "drivers/gnss/beidou_d1d2",
+            "BeiDou B-CNAV1 CRC": "drivers/gnss/beidou_cnav1"}
 FUZZ_TESTS = ("tests/test_gnss_fuzz.py", "tests/test_imu_fuzz.py", "tests/test_rtcm3.py")
 
 

@@ -33,9 +33,11 @@ from dataclasses import dataclass, field
 import pytest
 from hypothesis import HealthCheck, event, example, given, settings, strategies as st
 
+import dataclasses
+
 from core.frames import GnssEpoch, KeplerEphemeris, ReceiverPosition, SatObservation
 from drivers.gnss import ashtech as A
-from drivers.gnss import lnav, ubx
+from drivers.gnss import beidou_cnav1, beidou_d1d2, galileo_inav, lnav, ubx
 
 WEEK = 2381
 T0 = 408600.0
@@ -54,7 +56,16 @@ EPH = lnav.ephemeris_from_subframes(
     lnav.Subframe3(cic=50, omega0=-800_000_000, cis=-30, i0=660_000_000, crc=8000, omega=100_000_000,
                    omega_dot=-22000, iode=0, idot=-10),
     prn=1, tow_tx_s=T0, ref_week=WEEK)
-UBX_PRNS = (2, 9, 30)
+UBX_SATS = (("G", 2, "1C", None), ("E", 9, "1C", None), ("C", 30, "1P", None), ("C", 3, "2I", None),
+            ("J", 2, "1C", None), ("R", 5, "1C", -3), ("G", 30, "1C", None))
+# the satellites of the other navigation messages get orbits on their own LSB grids (toe/toc in
+# BDT multiples of 300 s for BeiDou, A within B-CNAV1's range of its reference)
+BDS_SOW0 = 408_600                                          # BDT, a multiple of 30 s and of 18 s
+EPH_E = galileo_inav.broadcast(dataclasses.replace(EPH, system="E"), T0)
+EPH_C = dataclasses.replace(EPH, system="C", toe_s=410_414.0, toc_s=410_414.0,
+                            sqrt_a_sqrtm=(beidou_cnav1.A_REF_MEO_M + 1234.5) ** 0.5)
+NAV_KINDS = ("subframes", "qzss", "inav", "d1", "d2", "cnav1")
+GEO_PRNS = (1, 2, 3, 4, 5, 59, 60, 61, 62, 63)
 
 
 # ---- an independent statement of what passes each protocol's checks -------------------------
@@ -127,13 +138,87 @@ def chance_frames(data: bytes, truth_starts: set[int]) -> dict[str, list[tuple[i
 
 def _sats(k: int) -> tuple[SatObservation, ...]:
     return tuple(SatObservation(prn=p, pseudorange_m=2.0e7 + 17.0 * k + p, carrier_phase_cyc=1.05e8 + k,
-                                doppler_hz=-1000.0 + p, cn0_dbhz=40.0, lock_time_s=float(k))
-                 for p in UBX_PRNS[: 1 + k % 3])
+                                doppler_hz=-1000.0 + p, cn0_dbhz=40.0, lock_time_s=float(k), system=sys,
+                                signal=sig, glonass_k=kk)
+                 for sys, p, sig, kk in UBX_SATS[: 1 + k % len(UBX_SATS)])
 
 
-def _eph(prn: int, iode: int) -> KeplerEphemeris:
-    return KeplerEphemeris(**{**{f: getattr(EPH, f) for f in EPH.__slots__}, "prn": prn, "iode": iode,
-                           "iodc": iode})
+def _eph(prn: int, iode: int, base: KeplerEphemeris = EPH, iodc: int | None = None) -> KeplerEphemeris:
+    return dataclasses.replace(base, prn=prn, iode=iode, iodc=iode if iodc is None else iodc)
+
+
+def _sfrbx(gnss: int, prn: int, sig: int, pieces) -> bytes:
+    return b"".join(ubx.encode_sfrbx(ubx.SfrbxRaw(gnss, prn, sig, 0, 3, 2, tuple(w))) for w in pieces)
+
+
+def nav_set(kind: str, k: int) -> tuple[bytes, tuple]:
+    """The SFRBX frames of one complete navigation-message set of ``kind`` (one ephemeris), and
+    that ephemeris' key; ``k`` makes satellite, issue of data and (BeiDou) time unique."""
+    if kind == "subframes":                     # GPS LNAV
+        prn, iode = 1 + k % 32, k % 256
+        return _sfrbx(0, prn, 0, lnav.encode_subframes(_eph(prn, iode), T0 - T0 % 30)), ("eph", f"G{prn:02d}", iode)
+    if kind == "qzss":                          # QZSS LNAV
+        prn, iode = 1 + k % 10, k % 256
+        eph = dataclasses.replace(_eph(prn, iode), system="J")
+        return _sfrbx(5, prn, 0, lnav.encode_subframes(eph, T0 - T0 % 30)), ("eph", f"J{prn:02d}", iode)
+    if kind == "inav":
+        prn, iod = 1 + k % 36, k % 1024
+        return _sfrbx(2, prn, 1, galileo_inav.encode_pages(_eph(prn, iod, EPH_E), T0)), ("eph", f"E{prn:02d}", iod)
+    if kind == "d1":
+        prn, aode = 6 + k % 53, k % 32
+        eph = _eph(prn, aode, EPH_C, iodc=(k // 32) % 32)
+        return _sfrbx(3, prn, 4, beidou_d1d2.encode_frames(eph, BDS_SOW0 + 30 * k)), ("eph", f"C{prn:02d}", aode)
+    if kind == "d2":
+        prn, aode = GEO_PRNS[k % len(GEO_PRNS)], k % 32
+        eph = _eph(prn, aode, EPH_C, iodc=(k // 32) % 32)
+        return _sfrbx(3, prn, 1, beidou_d1d2.encode_frames(eph, BDS_SOW0 + 30 * k)), ("eph", f"C{prn:02d}", aode)
+    assert kind == "cnav1"
+    prn, iode = 19 + k % 27, k % 256
+    eph = _eph(prn, iode, EPH_C, iodc=iode + 256 * (k % 4))
+    return _sfrbx(3, prn, 6, beidou_cnav1.encode_frame(eph, BDS_SOW0 + 18 * k)), ("eph", f"C{prn:02d}", iode)
+
+
+def needed(kind: str, j: int) -> bool:
+    """Whether frame ``j`` of a set of ``kind`` is needed for its ephemeris: all but B-CNAV1's
+    subframe 1 (PRN and SOH only) and D2's page 2 (none of the ephemeris fields)."""
+    return not ((kind == "cnav1" and j == 0) or (kind == "d2" and j == 1))
+
+
+def _protected_bits(kind: str, num_words: int) -> list[tuple[int, int]]:
+    """(word, bit) positions of a frame's data words that a parity or CRC check covers (bit 0 =
+    the LSB of the U4): LNAV the 30 low bits of each word, D1/D2 too but for the preamble and the
+    reserved bits of word 1 (not BCH-coded); an I/NAV page its CRC-covered
+    even/odd bits and the CRC; B-CNAV1 subframes 2 and 3 their 600 / 264 bits (subframe 1: none)."""
+    if kind in ("subframes", "qzss"):
+        return [(w, b) for w in range(num_words) for b in range(30)]
+    if kind in ("d1", "d2"):                    # word 1: its first 15 bits are not BCH-coded
+        return [(w, b) for w in range(num_words) for b in range(15 if w == 0 else 30)]
+    if kind == "inav":
+        msb_first = list(range(0, 114)) + list(range(128, 234))
+    elif num_words == beidou_cnav1.SF2_WORDS:
+        msb_first = list(range(beidou_cnav1.SF2_BITS))
+    elif num_words == beidou_cnav1.SF3_WORDS:
+        msb_first = list(range(beidou_cnav1.SF3_BITS))
+    else:
+        return []
+    return [(p // 32, 31 - p % 32) for p in msb_first]
+
+
+def nav_bit_error(kind: str, k: int, where: float, bit: float) -> bytes:
+    """A navigation set of ``kind`` whose data words carry one wrong bit that its parity or CRC
+    covers, in a frame that is still a valid UBX frame (the receiver passed it on, as u-blox
+    does with pages "as received, including error checking bits")."""
+    data, _ = nav_set(kind, k)
+    frames = [data[a:e] for a, e in units(data, "ubx")]
+    candidates = [j for j, f in enumerate(frames) if _protected_bits(kind, f[10]) and needed(kind, j)]
+    j = candidates[int(where * len(candidates))]
+    raw = ubx.decode_sfrbx(frames[j][6:-2])
+    spots = _protected_bits(kind, len(raw.words))
+    w, b = spots[int(bit * len(spots))]
+    words = list(raw.words)
+    words[w] ^= 1 << b
+    frames[j] = ubx.encode_sfrbx(dataclasses.replace(raw, words=tuple(words)))
+    return b"".join(frames)
 
 
 def good_frame(kind: str, k: int) -> tuple[bytes, str, tuple]:
@@ -143,18 +228,16 @@ def good_frame(kind: str, k: int) -> tuple[bytes, str, tuple]:
         return ubx.encode_ack(0x06, k % 256, k % 3 != 0), "ubx", ("ack", 0x06, k % 256, k % 3 != 0)
     if kind == "rawx":
         raw = ubx.rawx_from_epoch(GnssEpoch("a", WEEK, tow, 0, _sats(k)))
-        meas = raw.meas + (ubx.RawxMeas(2.1e7, 1.1e8, 5.0, 2, 11, 0, 0, 100, 40, 3, 2, 3, 7),)  # Galileo: dropped
+        meas = raw.meas + (ubx.RawxMeas(2.1e7, 1.1e8, 5.0, 0, 11, 3, 0, 100, 40, 3, 2, 3, 7),)  # GPS L2 CL: dropped
         prs = tuple((s.sv, s.pseudorange_m) for s in _sats(k))
         return ubx.encode_rawx(ubx.RawxRaw(tow, WEEK, 18, 1, 1, meas)), "ubx", ("epoch", tow, prs)
     if kind == "pvt":
         xyz = (-1.288e6, -4.72e6, 4.08e6)
         pos = ReceiverPosition("a", tow, xyz)
         return ubx.encode_nav_pvt(ubx.nav_pvt_from_position(pos, WEEK)), "ubx", ("pos", tow, xyz)
-    if kind == "subframes":                     # a complete, new set: one ephemeris
-        prn, iode = 1 + k % 32, k % 256
-        words = lnav.encode_subframes(_eph(prn, iode), T0 - T0 % 30)
-        return b"".join(ubx.encode_sfrbx(ubx.SfrbxRaw(0, prn, 0, 0, 3, 2, tuple(w))) for w in words), \
-            "ubx", ("eph", prn, iode)
+    if kind in NAV_KINDS:                       # a complete, new set: one ephemeris
+        data, key = nav_set(kind, k)
+        return data, "ubx", key
     if kind == "mca":
         ep = GnssEpoch("a", WEEK, tow, 0, _sats(k)[:1])
         s = ep.sats[0]
@@ -165,12 +248,12 @@ def good_frame(kind: str, k: int) -> tuple[bytes, str, tuple]:
         return A.encode_pbn(A.pbn_from_position(pos)), "ashtech", ("pos", tow, xyz)
     if kind == "snv":
         eph = _eph(1 + k % 32, k % 256)
-        return A.encode_snv(A.snv_from_ephemeris(eph, T0)), "ashtech", ("eph", eph.prn, eph.iode)
+        return A.encode_snv(A.snv_from_ephemeris(eph, T0)), "ashtech", ("eph", eph.sv, eph.iode)
     assert kind == "reply"
     return A.reply_bytes(k % 2 == 0), "text", ("reply", k % 2 == 0)
 
 
-GOOD = ("ack", "rawx", "pvt", "subframes", "mca", "pbn", "snv", "reply")
+GOOD = ("ack", "rawx", "pvt", *NAV_KINDS, "mca", "pbn", "snv", "reply")
 
 element = st.one_of(
     st.tuples(st.just("good"), st.sampled_from(GOOD)),
@@ -180,6 +263,7 @@ element = st.one_of(
     st.tuples(st.just("corrupted"), st.sampled_from(GOOD), st.floats(0.0, 0.999), st.integers(1, 255)),
     st.tuples(st.just("corrupted_nmea"), st.sampled_from(range(len(NMEA))), st.floats(0.0, 0.999),
               st.integers(1, 255)),
+    st.tuples(st.just("nav_bit"), st.sampled_from(NAV_KINDS), st.floats(0.0, 0.999), st.floats(0.0, 0.999)),
 )
 
 
@@ -233,6 +317,8 @@ def build(elements) -> Stream:
             out.add(NMEA[e[1]], "text")
         elif e[0] == "garbage":
             out.data += e[1]
+        elif e[0] == "nav_bit":                 # well-formed frames, no ephemeris
+            out.add(nav_bit_error(e[1], k, e[2], e[3]), "ubx")
         elif e[0] == "truncated":
             data, proto, _ = good_frame(e[1], k)
             out.add(data, proto, cut=int(e[2] * len(data)))     # the frames before the cut stay whole
@@ -241,6 +327,11 @@ def build(elements) -> Stream:
             bad = bytearray(data)
             i = int(e[2] * len(data))
             bad[i] ^= e[3]
+            if e[0] == "corrupted" and e[1] in NAV_KINDS:
+                j = next(n for n, (a, b) in enumerate(units(data, proto)) if a <= i < b)
+                if not needed(e[1], j):         # the set is complete without the lost frame
+                    key = good_frame(e[1], k)[2]
+                    out.expected["ubx"].append((key, (len(out.data), len(out.data) + len(data))))
             out.add(data, proto, lambda start, end: not start <= i < end, written=bytes(bad))
     out.data += TAIL
     return out
@@ -257,7 +348,7 @@ def key(frame) -> tuple:
     if isinstance(frame, ReceiverPosition):
         return ("pos", frame.tow_s, tuple(round(x) for x in frame.ecef_m))
     if isinstance(frame, KeplerEphemeris):
-        return ("eph", frame.prn, frame.iode)
+        return ("eph", frame.sv, frame.iode)
     return ("?", type(frame).__name__)
 
 
@@ -332,13 +423,18 @@ def check(elements, cuts_frac) -> None:
 FUZZ = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
-# one explicit example per checksum: a frame with one payload byte changed, between good ones
+# one explicit example per checksum: a frame with one payload byte changed, between good ones;
+# one navigation-message bit error per parity / CRC
 @example([("corrupted", "ack", 0.4375, 2)], [])      # the length field changed
 @example([("good", "pbn"), ("corrupted", "rawx", 0.5, 0x40), ("good", "rawx")], [])
 @example([("corrupted", "subframes", 0.2, 1), ("corrupted", "ack", 0.7, 3), ("good", "ack")], [])
 @example([("corrupted", "mca", 0.5, 0x11), ("good", "mca"), ("corrupted", "pbn", 0.5, 2)], [])
 @example([("corrupted", "snv", 0.4, 0x80), ("good", "snv")], [0.3])
 @example([("corrupted_nmea", 1, 0.5, 1), ("corrupted", "reply", 0.75, 1), ("good", "reply")], [])
+# one wrong navigation bit per message kind, each in a field or parity bit: no ephemeris may come
+@example([("nav_bit", "subframes", 0.4, 0.5), ("nav_bit", "qzss", 0.7, 0.6), ("nav_bit", "inav", 0.0, 0.5),
+          ("nav_bit", "d1", 0.5, 0.3), ("nav_bit", "d2", 0.45, 0.4), ("nav_bit", "cnav1", 0.9, 0.5),
+          ("good", "inav")], [])
 @given(st.lists(element, max_size=14), st.lists(st.floats(0.0, 1.0), max_size=6))
 @settings(max_examples=200, **FUZZ)
 def test_interleaved_streams(elements, cuts):

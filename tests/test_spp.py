@@ -183,10 +183,12 @@ def test_ublox_walk_agrees_with_nav_pvt():
     for f in frames:
         if isinstance(f, KeplerEphemeris):
             store.add(f)
-    assert store.svs() == ["G10", "G23", "G27", "G32"]
+    # the log's Galileo I/NAV and BeiDou D1/B-CNAV1 ephemerides too (healthy ones)
+    assert [sv for sv in store.svs() if sv[0] == "G"] == ["G10", "G23", "G27", "G32"]
+    assert len([sv for sv in store.svs() if sv[0] == "E"]) == 6 and len([sv for sv in store.svs() if sv[0] == "C"]) == 8
     errs = []
     for ep in epochs:
-        sol = spp(ep, store)
+        sol = spp(ep, store, systems="G")
         pvt = pvts.get(round(ep.tow_s, 2)) or pvts.get(round(ep.tow_s + 0.002, 2))
         if not sol.ok:
             assert "need 4" in sol.reason                        # a satellite of the four lost
@@ -195,3 +197,12 @@ def test_ublox_walk_agrees_with_nav_pvt():
     errs = np.array(errs)
     assert len(errs) >= 520
     assert np.median(errs) < 12.0 and errs.max() < 15.0
+    # GPS, Galileo E1 C and BeiDou B1C together: about 16 satellites, every epoch solved; still no
+    # ionosphere model, so the median stays near 11 m
+    errs = []
+    for ep in epochs:
+        sol = spp(ep, store)
+        pvt = pvts.get(round(ep.tow_s, 2)) or pvts.get(round(ep.tow_s + 0.002, 2))
+        assert sol.ok and len(sol.svs) >= 10
+        errs.append(np.linalg.norm(sol.pos_ecef_m - np.array(pvt.ecef_m)))
+    assert len(errs) == 536 and np.median(errs) < 12.0 and max(errs) < 20.0

@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 from pyubx2 import GET, UBXMessage, UBXReader
+from pyubx2.ubxtypes_decodes import SIGID
 
 from core.frames import GnssEpoch, KeplerEphemeris, ReceiverPosition, SatObservation
 from core.geodesy import ecef_to_geodetic
+from core.gnss.signals import PREFERRED_SIGNALS
 from drivers.gnss import ubx
 from drivers.parser import REQUIRED_COUNTERS, FrameParser
 from analysis.shared_data import real_data
@@ -53,6 +55,15 @@ def test_checksum_and_frame_against_pyubx2():
         assert ubx.encode_frame(raw[2], raw[3], raw[6:-2]) == raw
 
 
+# The L1-band signals by pyubx2's names (ubxtypes_decodes.SIGID) -> RINEX system letter: what
+# the parser must keep, read from pyubx2's table rather than the driver's
+_L1_NAMES = {"L1_C/A", "E1_C", "E1_B", "B1_ID1", "B1I_D2", "B1_Cp", "B1_Cd", "L1_OF"}
+_LETTER = {0: "G", 2: "E", 3: "C", 5: "J", 6: "R"}
+PYUBX2_L1 = {ids: _LETTER[ids[0]] for ids, name in SIGID.items() if name in _L1_NAMES and ids[0] in _LETTER}
+PYUBX2_RINEX = {"L1_C/A": "1C", "E1_C": "1C", "E1_B": "1B", "B1_ID1": "2I", "B1I_D2": "2I", "B1_Cp": "1P",
+                "B1_Cd": "1D", "L1_OF": "1C"}
+
+
 def log_contents(data: bytes) -> dict:
     """What a walk through a log by the frames' own length fields and the sentences' line ends
     finds, independent of the parser: UBX frames per (class, id), NMEA sentences (each with a
@@ -60,7 +71,7 @@ def log_contents(data: bytes) -> dict:
     offsets 20 and 22 of each 32-byte block), and the subframe id of each GPS L1 C/A SFRBX (the
     HOW, word 2, data bits 20-22 = bits 10..8 of the right-aligned 30-bit word: IS-GPS-200
     20.3.3.2, ../shared/reference/device-formats.md 1.2) per PRN."""
-    out = {"frames": Counter(), "nmea": 0, "gps_l1_obs": 0, "subframes": defaultdict(list)}
+    out = {"frames": Counter(), "nmea": 0, "gps_l1_obs": 0, "l1_sats": [], "subframes": defaultdict(list)}
     pos = 0
     while pos < len(data):
         if data[pos:pos + 2] == ubx.SYNC:
@@ -72,6 +83,9 @@ def log_contents(data: bytes) -> dict:
             if frame[2:4] == b"\x02\x15":
                 out["gps_l1_obs"] += sum(payload[16 + 32 * k + 20] == 0 and payload[16 + 32 * k + 22] == 0
                                          for k in range(payload[11]))
+                out["l1_sats"].append(Counter(sv[0] for sv in {
+                    PYUBX2_L1[(payload[16 + 32 * k + 20], payload[16 + 32 * k + 22])] + str(payload[16 + 32 * k + 21])
+                    for k in range(payload[11]) if (payload[16 + 32 * k + 20], payload[16 + 32 * k + 22]) in PYUBX2_L1}))
             elif frame[2:4] == b"\x02\x13" and payload[0] == 0 and payload[2] == 0:
                 how = struct.unpack_from("<I", payload, 8 + 4)[0]
                 out["subframes"][payload[1]].append((how >> 8) & 7)
@@ -106,37 +120,55 @@ def test_full_real_log_parses_completely():
     # subframes 4 and 5 are almanac pages; the PRNs with all of subframes 1-3 give ephemerides
     assert c["lnav_almanac_pages"] == sum(i in (4, 5) for ids in sf.values() for i in ids)
     complete = sorted(prn for prn, ids in sf.items() if {1, 2, 3} <= set(ids))
-    assert c["ephemerides"] == len(complete)
-    assert sorted(f.prn for f in frames if isinstance(f, KeplerEphemeris)) == complete == [10, 23, 27, 32]
-    assert c["gps_l1_obs"] == log["gps_l1_obs"]         # 7.2 GPS L1 C/A per epoch (SOURCE.txt)
+    assert c["ephemerides_gps"] == len(complete)
+    gps = [f for f in frames if isinstance(f, KeplerEphemeris) and f.system == "G"]
+    assert sorted(f.prn for f in gps) == complete == [10, 23, 27, 32]
+    assert c["ephemerides"] == sum(isinstance(f, KeplerEphemeris) for f in frames)
+    assert c["obs_gps"] == log["gps_l1_obs"]            # 7.2 GPS L1 C/A per epoch (SOURCE.txt)
     kinds = [type(f) for f in frames]
     assert kinds.count(GnssEpoch) == 536 and kinds.count(ReceiverPosition) == 536
     epochs = [f for f in frames if isinstance(f, GnssEpoch)]
     assert epochs[0].gps_week == 2381 and epochs[0].tow_s == pytest.approx(408639.748, abs=1e-3)
     assert epochs[-1].tow_s == pytest.approx(408773.498, abs=1e-3)
-    assert min(len(e.sats) for e in epochs) == 5
+    per_epoch = [Counter(s.system for s in e.sats) for e in epochs]
+    assert per_epoch == log["l1_sats"]                  # one observation per satellite and epoch
+    assert (c["obs_gps"], c["obs_galileo"], c["obs_beidou"]) == (3842, 3199, 4174)
+    assert min(n["G"] for n in per_epoch) == 5 and c["obs_qzss"] == c["obs_glonass"] == 0
+    # Galileo I/NAV and BeiDou D1 (on B3I) and B-CNAV1 (B1C) ephemerides too (test_galileo_inav,
+    # test_beidou_d1d2, test_beidou_cnav1 check them field by field)
+    assert (c["ephemerides_galileo"], c["ephemerides_beidou"]) == (7, 16)
+    assert (c["inav_crc"], c["bds_parity"], c["cnav1_crc"]) == (0, 0, 0)
     # a handheld walk: the receiver restarts carrier lock often; each slip is a lock-time restart
     assert c["slips"] == sum(s.slip for e in epochs for s in e.sats) > 0
 
 
 @pytest.mark.parametrize("path", [HEAD, TINY], ids=["f9p_walk_head", "pyubx2_rawx"])
 def test_rawx_matches_pyubx2_field_by_field(path):
+    """Every L1-band signal kept (GPS, Galileo E1 C, BeiDou B1C on the F9 excerpt), one per
+    satellite by the contract's preference, each field equal to pyubx2's decoding of it."""
     data = path.read_bytes()
     ours = [f for f in ubx.UbxParser("a").feed(data) if isinstance(f, GnssEpoch)]
     theirs = [UBXReader.parse(f) for f in ubx_frames(data) if f[2:4] == b"\x02\x15"]
     assert len(ours) == len(theirs) > 0
-    n_checked = 0
+    n_checked = Counter()
     for ep, msg in zip(ours, theirs):
         assert (ep.gps_week, ep.tow_s) == (msg.week, msg.rcvTow)
         assert ep.clock_reset == bool(msg.clkReset)
         ref = {}
         for i in range(1, msg.numMeas + 1):
             g = lambda name, i=i: getattr(msg, f"{name}_{i:02d}")
-            if g("gnssId") == 0 and g("sigId") == 0:
-                ref[g("svId")] = g
-        assert [s.prn for s in ep.sats] == list(ref)
+            ids = (g("gnssId"), g("sigId"))
+            if ids not in PYUBX2_L1:
+                continue
+            sv, sig = f"{PYUBX2_L1[ids]}{g('svId'):02d}", PYUBX2_RINEX[SIGID[ids]]
+            rank = PREFERRED_SIGNALS[sv[0]].index(sig)
+            if sv not in ref or rank < ref[sv][0]:
+                ref[sv] = (rank, sig, g)
+        assert [s.sv for s in ep.sats] == list(ref)
         for s in ep.sats:
-            g = ref[s.prn]
+            _, sig, g = ref[s.sv]
+            assert s.signal == sig
+            assert s.glonass_k == (g("freqId") - 7 if s.system == "R" else None)
             assert s.pr_valid == bool(g("prValid")) and s.cp_valid == bool(g("cpValid"))
             assert s.half_cycle_resolved == bool(g("halfCyc"))
             if s.pr_valid:
@@ -144,13 +176,17 @@ def test_rawx_matches_pyubx2_field_by_field(path):
             if s.cp_valid:
                 assert s.carrier_phase_cyc == g("cpMes")
             assert s.doppler_hz == pytest.approx(g("doMes"), rel=1e-6)
-            assert (s.cn0_dbhz, s.lock_time_s) == (g("cno"), g("locktime") / 1000.0)
+            assert s.cn0_dbhz == g("cno") and s.lock_time_s == pytest.approx(g("locktime") / 1000.0, rel=1e-15)
             assert s.pr_std_m == pytest.approx(0.01 * 2 ** g("prStd"))
             assert s.doppler_std_hz == pytest.approx(0.002 * 2 ** g("doStd"))
             if g("cpStd") != 15:
                 assert s.cp_std_cyc == pytest.approx(0.004 * g("cpStd"))
-            n_checked += 1
-    assert n_checked > 40
+            n_checked[(s.system, s.signal)] += 1
+    assert sum(n_checked.values()) > 40
+    # the F9 excerpt: GPS, Galileo E1 C, BeiDou B1C pilot; pyubx2's sample: GPS, Galileo E1 C,
+    # BeiDou B1I, GLONASS L1OF (with its frequency channels)
+    assert set(n_checked) == ({("G", "1C"), ("E", "1C"), ("C", "1P")} if path == HEAD
+                              else {("G", "1C"), ("E", "1C"), ("C", "2I"), ("R", "1C")})
 
 
 def test_nav_pvt_matches_pyubx2():
@@ -198,7 +234,8 @@ def test_rawx_encoder_agrees_with_pyubx2_decoding():
     assert (msg.svId_01, msg.gnssId_02, msg.svId_03, msg.cpValid_03, msg.cpStd_03) == (5, 2, 9, 0, 15)
     assert (msg.prMes_01, msg.doMes_01, msg.locktime_01, msg.cno_01) == (2.2e7, -1000.0, 5000, 40)
     ep = ubx.UbxParser("b").feed(frame)[0]
-    assert ep.receiver_id == "b" and ep.clock_reset and [s.prn for s in ep.sats] == [5, 9]
+    assert ep.receiver_id == "b" and ep.clock_reset and [s.sv for s in ep.sats] == ["G05", "E11", "G09"]
+    assert ubx.UbxParser("b", systems=("G",)).feed(frame)[0].sats == (ep.sats[0], ep.sats[2])
     s9 = ep.sat("G09")
     assert not s9.cp_valid and math.isnan(s9.carrier_phase_cyc) and math.isnan(s9.cp_std_cyc)
 

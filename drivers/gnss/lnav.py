@@ -66,7 +66,7 @@ def parity(d24: int, d29_prev: int, d30_prev: int) -> int:
 
 def dwrd_parity_ok(dwrd: int) -> bool:
     """Parity check of one u-blox SFRBX word (see the module docstring for the packing)."""
-    return parity((dwrd >> 6) & 0xFFFFFF, (dwrd >> 31) & 1, (dwrd >> 30) & 1) == dwrd & 0x3F
+    return parity((dwrd >> 6) & 0xFFFFFF, (dwrd >> 31) & 1, (dwrd >> 30) & 1) == dwrd & 0x3F  # checksum-check
 
 
 def _solve_t_bits(d24: int, d29_prev: int, d30_prev: int) -> int:
@@ -333,10 +333,11 @@ def transmission_week(week_toe: int, toe_s: float, tow_tx_s: float) -> int:
 
 def ephemeris_from_subframes(sf1: Subframe1, sf2: Subframe2, sf3: Subframe3, prn: int,
                              tow_tx_s: float, ref_week: int | None = None,
-                             t_rx_ns: int = 0) -> KeplerEphemeris:
+                             t_rx_ns: int = 0, system: str = "G") -> KeplerEphemeris:
     """SI ephemeris from raw subframes 1-3 (IS-GPS-200 Tables 20-I and 20-III scale factors).
 
-    ``tow_tx_s`` is the transmission time of subframe 1 (for the toe week crossover).
+    ``tow_tx_s`` is the transmission time of subframe 1 (for the toe week crossover). QZSS
+    (``system`` "J", ``prn`` 1-10 = PRN 193-202) sends the same subframes (IS-QZSS-PNT 4.1.2).
     """
     toe_s = sf2.toe * 16.0
     week = toe_week(resolve_week(sf1.wn, ref_week), toe_s, tow_tx_s)
@@ -352,7 +353,7 @@ def ephemeris_from_subframes(sf1: Subframe1, sf2: Subframe2, sf3: Subframe3, prn
         cic_rad=sf3.cic * 2.0 ** -29, cis_rad=sf3.cis * 2.0 ** -29,
         af0_s=sf1.af0 * 2.0 ** -31, af1_sps=sf1.af1 * 2.0 ** -43, af2_sps2=sf1.af2 * 2.0 ** -55,
         tgd_s=sf1.tgd * 2.0 ** -31, ura_index=sf1.ura, health=sf1.health,
-        fit_interval_flag=sf2.fit, t_rx_ns=t_rx_ns)
+        fit_interval_flag=sf2.fit, t_rx_ns=t_rx_ns, system=system)
 
 
 def subframes_from_ephemeris(eph: KeplerEphemeris, week_tx: int) -> tuple[Subframe1, Subframe2, Subframe3]:
@@ -443,10 +444,12 @@ class LnavAssembler:
     subframe 1 (IS-GPS-200 20.3.4.4) and its subframes were sent within 2 h of each other.
     A subframe replaces the stored one of the same id, so a new upload (new IODE) completes as
     soon as all three of its subframes have arrived; a set whose (IODE, IODC, toe) was already
-    issued for that PRN is not issued again (counted as ``eph_repeats``).
+    issued for that PRN is not issued again (counted as ``eph_repeats``). ``system`` is the
+    system of the ephemerides issued: "G", or "J" for QZSS.
     """
 
-    def __init__(self):
+    def __init__(self, system: str = "G"):
+        self.system = system
         self._store: dict[int, dict[int, tuple[Body, float, int]]] = {}
         self._issued: dict[int, tuple[int, int, int, int]] = {}
         self.counters = {"lnav_subframes": 0, "lnav_parity": 0, "lnav_preamble": 0,
@@ -485,7 +488,7 @@ class LnavAssembler:
             c["lnav_values"] += 1
             return None
         tow_tx1 = t1 % SECONDS_PER_WEEK
-        eph = ephemeris_from_subframes(sf1, sf2, sf3, prn, tow_tx1, ref_week, t_rx_ns)
+        eph = ephemeris_from_subframes(sf1, sf2, sf3, prn, tow_tx1, ref_week, t_rx_ns, self.system)
         self._issued[prn] = key
         c["ephemerides"] += 1
         return eph

@@ -41,12 +41,12 @@ from drivers.gnss.ubx.messages import (AID_EPH_LENGTHS, CLS_ACK, CLS_AID, CLS_CF
                                        ID_AID_EPH, ID_CFG_MSG, ID_CFG_RATE, ID_CFG_VALSET, ID_NAV_PVT,
                                        ID_RXM_RAWX, ID_RXM_SFRBX, LOCKTIME_MAX_MS, NAV_PVT_LEN,
                                        SIG_GPS_L1CA, UBX_CLASSES)
-from drivers.gnss.ubx.parser import UbxParser
+from drivers.gnss.ubx.parser import ALL_SYSTEMS, UbxParser
 from drivers.gnss.ubx.records import AidEphRaw, NavPvtRaw, RawxMeas, RawxRaw, SfrbxRaw, UbxAck
 from drivers.gnss.ubx.simulated import SimulatedOptions, SimulatedReceiver
 
 __all__ = [
-    "AID_EPH_LENGTHS", "AidEphRaw", "CLS_ACK", "CLS_AID", "CLS_CFG", "CLS_MON", "CLS_NAV", "CLS_RXM",
+    "ALL_SYSTEMS", "AID_EPH_LENGTHS", "AidEphRaw", "CLS_ACK", "CLS_AID", "CLS_CFG", "CLS_MON", "CLS_NAV", "CLS_RXM",
     "CP_STD_INVALID", "GNSS_GPS", "HEADER_LEN", "ID_ACK_ACK", "ID_ACK_NAK", "ID_AID_EPH", "ID_CFG_MSG",
     "ID_CFG_RATE", "ID_CFG_VALSET", "ID_NAV_PVT", "ID_RXM_RAWX", "ID_RXM_SFRBX", "LOCKTIME_MAX_MS",
     "MAX_PAYLOAD", "NAV_PVT_LEN", "NavPvtRaw", "Options", "PORTS", "RawxMeas", "RawxRaw", "SIG_GPS_L1CA", "SYNC", "SfrbxRaw",
@@ -75,8 +75,10 @@ class Options:
         return {"generation": self.ubx_generation, "ports": tuple(self.ubx_ports)}
 
 
-def parser(receiver_id: str) -> UbxParser:
-    return UbxParser(receiver_id)
+def parser(receiver_id: str, systems: tuple[str, ...] = ALL_SYSTEMS) -> UbxParser:
+    """The parser of one port: observations and ephemerides of ``systems`` (RINEX letters; all
+    it decodes by default, and the core uses those of ``[gnss_dd] systems``)."""
+    return UbxParser(receiver_id, systems=systems)
 
 
 def configure(reader, **options) -> None:

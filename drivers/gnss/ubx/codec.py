@@ -34,13 +34,14 @@ from pyubx2.exceptions import UBXMessageError, UBXParseError, UBXTypeError
 from core.constants import SECONDS_PER_WEEK
 from core.frames import GnssEpoch, KeplerEphemeris, ReceiverPosition
 from core.geodesy import ecef_to_geodetic, geodetic_to_ecef
+from core.gnss.signals import is_beidou_geo
 from drivers.gnss.lnav import LnavError, data_words, ephemeris_from_data_words
 from drivers.gnss.ubx.framing import encode_frame
 from drivers.gnss.ubx.messages import (
     ACK_STRUCT, AID_EPH_HEAD_STRUCT, AID_EPH_LENGTHS, AID_EPH_WORDS, AID_EPH_WORDS_STRUCT, CLS_ACK,
-    CLS_AID, CLS_NAV, CLS_RXM, CP_STD_INVALID, GNSS_GPS, ID_ACK_ACK, ID_ACK_NAK, ID_AID_EPH,
-    ID_NAV_PVT, ID_RXM_RAWX, ID_RXM_SFRBX, LOCKTIME_MAX_MS, NAV_PVT, NAV_PVT_LEN, NAV_PVT_STRUCT,
-    RAWX_HEAD_STRUCT, RAWX_MEAS_STRUCT, SFRBX_HEAD_STRUCT, SIG_GPS_L1CA)
+    CLS_AID, CLS_NAV, CLS_RXM, CP_STD_INVALID, GLONASS_FREQ_ID_OFFSET, ID_ACK_ACK, ID_ACK_NAK,
+    ID_AID_EPH, ID_NAV_PVT, ID_RXM_RAWX, ID_RXM_SFRBX, LOCKTIME_MAX_MS, NAV_PVT, NAV_PVT_LEN,
+    NAV_PVT_STRUCT, RAWX_HEAD_STRUCT, RAWX_IDS, RAWX_MEAS_STRUCT, SFRBX_HEAD_STRUCT)
 from drivers.gnss.ubx.records import AidEphRaw, NavPvtRaw, RawxMeas, RawxRaw, SfrbxRaw, UbxAck
 
 _NAV_PVT_FIELDS = tuple(name for name, _, _ in NAV_PVT)
@@ -184,7 +185,9 @@ def _std_index_pow2(std: float, unit: float) -> int:
 
 
 def rawx_from_epoch(epoch: GnssEpoch, leap_s: int = 18, version: int = 1) -> RawxRaw:
-    """The RAWX record a u-blox 9 would send for ``epoch`` (GPS L1 C/A signals only).
+    """The RAWX record a u-blox 9 would send for ``epoch`` (its signals of ``messages.RAWX_IDS``:
+    GPS/QZSS L1 C/A, Galileo E1 C/B, BeiDou B1I (sigId 1 for a GEO) or B1C, GLONASS L1OF with
+    freqId = channel + 7; ValueError for any other signal).
 
     Quantisation on the wire: Doppler float32, C/N0 1 dBHz, lock time 1 ms (saturating at
     64.5 s), standard deviations to their 4-bit grids. A slip is expressed the receiver's way,
@@ -192,6 +195,13 @@ def rawx_from_epoch(epoch: GnssEpoch, leap_s: int = 18, version: int = 1) -> Raw
     """
     meas = []
     for s in epoch.sats:
+        try:
+            gnss_id, sig_id = RAWX_IDS[(s.system, s.signal)]
+        except KeyError:
+            raise ValueError(f"{s.sv}: no u-blox signal for {s.system} {s.signal}") from None
+        if s.system == "C" and s.signal == "2I" and is_beidou_geo("C", s.prn):
+            sig_id = 1
+        freq_id = 0 if s.system != "R" else s.glonass_k + GLONASS_FREQ_ID_OFFSET
         trk = ((1 if s.pr_valid else 0) | (2 if s.cp_valid else 0)
                | (4 if s.half_cycle_resolved else 0))
         lock = 0 if not math.isfinite(s.lock_time_s) else min(LOCKTIME_MAX_MS, int(round(s.lock_time_s * 1000.0)))
@@ -200,7 +210,7 @@ def rawx_from_epoch(epoch: GnssEpoch, leap_s: int = 18, version: int = 1) -> Raw
             pr_m=s.pseudorange_m if s.pr_valid and math.isfinite(s.pseudorange_m) else 0.0,
             cp_cyc=s.carrier_phase_cyc if s.cp_valid and math.isfinite(s.carrier_phase_cyc) else 0.0,
             do_hz=s.doppler_hz if math.isfinite(s.doppler_hz) else 0.0,
-            gnss_id=GNSS_GPS, sv_id=s.prn, sig_id=SIG_GPS_L1CA, freq_id=0, locktime_ms=lock,
+            gnss_id=gnss_id, sv_id=s.prn, sig_id=sig_id, freq_id=freq_id, locktime_ms=lock,
             cno_dbhz=0 if not math.isfinite(s.cn0_dbhz) else max(0, min(255, int(round(s.cn0_dbhz)))),
             pr_std=_std_index_pow2(s.pr_std_m, 0.01), cp_std=cp_std,
             do_std=_std_index_pow2(s.doppler_std_hz, 0.002), trk_stat=trk))

@@ -67,6 +67,51 @@ UBX_CLASSES = frozenset((0x01, 0x02, 0x04, 0x05, 0x06, 0x09, 0x0A, 0x0B, 0x0D, 0
 
 GNSS_GPS = 0                        # gnssId
 SIG_GPS_L1CA = 0                    # sigId of GPS L1 C/A
+GNSS_SBAS, GNSS_GALILEO, GNSS_BEIDOU, GNSS_QZSS, GNSS_GLONASS = 1, 2, 3, 5, 6
+
+# The L1-band signals RXM-RAWX is read for: (gnssId, sigId) -> (RINEX 3 system letter, RINEX 3
+# signal code). sigIds of u-blox 9 (protocol >= 27; F9P interface description R04 appendix B and
+# later firmware, pyubx2 ``ubxtypes_decodes.SIGID``; ../shared/reference/multi-gnss.md 1.2).
+# Every other pair (L2/L5/E5/E6/B2/B3, SBAS, QZSS L1S and L1C/B, NavIC) is skipped, never mapped
+# to a default.
+RAWX_SIGNALS: dict[tuple[int, int], tuple[str, str]] = {
+    (0, 0): ("G", "1C"),            # GPS L1 C/A
+    (2, 0): ("E", "1C"),            # Galileo E1 C (pilot)
+    (2, 1): ("E", "1B"),            # Galileo E1 B (data)
+    (3, 0): ("C", "2I"),            # BeiDou B1I D1 (MEO/IGSO)
+    (3, 1): ("C", "2I"),            # BeiDou B1I D2 (GEO)
+    (3, 5): ("C", "1P"),            # BeiDou B1C pilot (BeiDou-3, 1575.42 MHz)
+    (3, 6): ("C", "1D"),            # BeiDou B1C data
+    (5, 0): ("J", "1C"),            # QZSS L1 C/A
+    (6, 0): ("R", "1C"),            # GLONASS L1OF (FDMA, channel from freqId)
+}
+# the way back, for the encoders: (system, signal) -> (gnssId, sigId); BeiDou B1I of a GEO is
+# sigId 1 (D2), which ``codec.rawx_from_epoch`` sets from the PRN
+RAWX_IDS: dict[tuple[str, str], tuple[int, int]] = {}
+for _ids, _sig in RAWX_SIGNALS.items():
+    RAWX_IDS.setdefault(_sig, _ids)
+# RAWX version 0 (u-blox 8, protocol < 27): byte 22 is reserved and the signal follows from
+# gnssId: the L1 C/A-type signal, Galileo E1 B+C, BeiDou B1I (RTKLIB's reading of M8 RAWX)
+RAWX_SIGNALS_V0: dict[int, tuple[str, str]] = {
+    0: ("G", "1C"), 2: ("E", "1X"), 3: ("C", "2I"), 5: ("J", "1C"), 6: ("R", "1C"),
+}
+# svId ranges per system (UBX satellite numbering; QZSS svId 1-10 = PRN 193-202, the RINEX
+# J01-J10; BeiDou to 63, the GEOs 59-63 included; GLONASS 255 = slot not yet known: skipped)
+SV_RANGE = {"G": (1, 32), "E": (1, 36), "C": (1, 63), "J": (1, 10), "R": (1, 32)}
+GLONASS_FREQ_ID_OFFSET = 7          # RAWX/SFRBX freqId = GLONASS frequency channel + 7
+
+# RXM-SFRBX navigation messages decoded: (gnssId, sigId) -> message (``parser`` dispatches
+# on it; u-blox 8 sends sigId 0 for all, i.e. GPS/QZSS LNAV, Galileo I/NAV, BeiDou D1/D2)
+SFRBX_MESSAGES: dict[tuple[int, int], str] = {
+    (0, 0): "lnav",                 # GPS L1 C/A LNAV
+    (5, 0): "qzss_lnav",            # QZSS L1 C/A LNAV (the GPS layout)
+    (2, 0): "inav", (2, 1): "inav",  # Galileo I/NAV on E1-B (sigId 0 on u-blox 8)
+    (2, 5): "inav",                 # Galileo I/NAV on E5b-I (same words)
+    (3, 0): "d1d2", (3, 1): "d1d2",  # BeiDou D1/D2 on B1I
+    (3, 2): "d1d2", (3, 3): "d1d2",  # ... on B2I
+    (3, 4): "d1d2", (3, 10): "d1d2",  # ... on B3I (the real F9-class log)
+    (3, 6): "cnav1",                # BeiDou B-CNAV1 on B1C data
+}
 LOCKTIME_MAX_MS = 64500             # RAWX locktime saturates here
 CP_STD_INVALID = 15                 # RAWX cpStdev index meaning "no estimate"
 TIMEREF_GPS = 1                     # CFG-RATE timeRef
