@@ -51,6 +51,15 @@ setup = "leveled"
 """
 
 FIXED_EPOCHS = 12          # wait for this many fixed epochs
+SETTLED_S = 5.0            # the GPS time of the attitude samples is judged this long after the first
+
+
+def timed_span_s(attitude) -> float:
+    """Seconds of attitude samples received with a GPS time (the fix's host-to-GPS mapping).
+    The wait needs it as well as the fixed epochs: on a loaded machine the attitude loop can run
+    seconds behind the fixer, and the check below wants more than a second of settled samples."""
+    timed = [a for a in attitude if a["gps_tow_s"] is not None]
+    return (timed[-1]["t_mono_ns"] - timed[0]["t_mono_ns"]) * 1e-9 if timed else 0.0
 
 
 def test_daemon_publishes_fixed_gnss_heading(tmp_path, free_port, write_config, compass):
@@ -81,7 +90,8 @@ def test_daemon_publishes_fixed_gnss_heading(tmp_path, free_port, write_config, 
         sim = compass("sim", "--scenario", scen)
         wait_ready(sim)
         t_sim = time.monotonic()
-        sub.wait(lambda got: sum(f["state"] == "fixed" for f in got["fix"]) >= FIXED_EPOCHS and got["status"], 90)
+        sub.wait(lambda got: sum(f["state"] == "fixed" for f in got["fix"]) >= FIXED_EPOCHS and got["status"]
+                 and timed_span_s(got["attitude"]) > SETTLED_S + 1.5, 90)
     got = sub.samples
     assert daemon.poll() is None, daemon.stderr.read()
     rc_daemon, rc_sim = sigterm(daemon, sim)
@@ -139,7 +149,7 @@ def test_daemon_publishes_fixed_gnss_heading(tmp_path, free_port, write_config, 
         r = ep[max(0, int(np.searchsorted(te, a["t_mono_ns"], side="right")) - 1)]
         assert a["gps_week"] == r["week"]
         gps_err.append(a["gps_tow_s"] - (r["tow_s"] + (a["t_mono_ns"] - r["t_mono_ns"]) * 1e-9))
-    settled = [e for a, e in zip(timed, gps_err) if a["t_mono_ns"] > timed[0]["t_mono_ns"] + 5e9]
+    settled = [e for a, e in zip(timed, gps_err) if a["t_mono_ns"] > timed[0]["t_mono_ns"] + SETTLED_S * 1e9]
     print(f"attitude GPS time - the simulator's over {len(timed)} samples: first {gps_err[0] * 1e3:.1f} ms, "
           f"after 5 s within {min(settled) * 1e3:.2f} .. {max(settled) * 1e3:.2f} ms")
     assert max(gps_err) < 0.005 and len(settled) > 265 and max(map(abs, settled)) < 0.02

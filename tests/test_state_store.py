@@ -46,7 +46,7 @@ def test_sigkill_mid_write_leaves_old_file_intact_and_loadable(tmp_path):
     rng = random.Random(12345)
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     kills_mid_write = 0
-    for _ in range(30):
+    for k in range(30):
         last = store.load()
         assert last.reason == "ok", last.reason
         start = last.payload["counter"]
@@ -54,7 +54,12 @@ def test_sigkill_mid_write_leaves_old_file_intact_and_loadable(tmp_path):
                                 stdout=subprocess.PIPE, text=True, env=env)
         first = proc.stdout.readline()           # at least one save completed ...
         assert first.strip() == str(start + 1)
-        time.sleep(rng.uniform(0.0, 0.15))       # ... then kill it somewhere in a later one
+        if k % 2:                                # ... then kill it somewhere in a later one
+            time.sleep(rng.uniform(0.0, 0.15))
+        else:                                    # or as soon as a later one has its temporary
+            end = time.monotonic() + 30
+            while not list(tmp_path.glob(".state-*.tmp")) and time.monotonic() < end:
+                time.sleep(0.001)
         proc.send_signal(signal.SIGKILL)
         out, _ = proc.communicate()
         confirmed = [int(x) for x in (first + out).split()]
@@ -66,7 +71,10 @@ def test_sigkill_mid_write_leaves_old_file_intact_and_loadable(tmp_path):
         assert confirmed[-1] <= res.payload["counter"] <= confirmed[-1] + 1
         assert len(res.payload["big"]["blob"]) == 2_000_000 or res.payload["counter"] == 0
         assert not list(tmp_path.glob(".state-*.tmp"))   # load removed the dead writer's temporaries
-    assert kills_mid_write >= 3         # some kills landed in the middle of a write (typically 8-11 of 30)
+    # the kills timed by the temporary land mid-write (15 of them, unless a rename slips in
+    # between seeing the file and the kill); the random ones did 8-11 of 30 on an idle machine
+    # but as few as 2 on a loaded one (the writer then spends its time serialising)
+    assert kills_mid_write >= 10
 
 
 def test_save_fsyncs_file_then_renames_then_fsyncs_directory(tmp_path, monkeypatch):
