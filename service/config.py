@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import re
 import tomllib
 import types
 import typing
@@ -42,6 +43,13 @@ class ConfigError(Exception):
 
 
 LOOPBACK_PREFIXES = ("tcp/127.", "tcp/localhost:", "tcp/[::1]:")
+_ENDPOINT = re.compile(r"tcp/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):(\d{1,5})")
+
+
+def _endpoint_ok(ep) -> bool:
+    """``tcp/HOST:PORT`` with a port in 1..65535 (zenoh refuses others only when it opens)."""
+    m = _ENDPOINT.fullmatch(ep) if isinstance(ep, str) else None
+    return m is not None and 1 <= int(m.group(2)) <= 65535
 
 
 @dataclass(frozen=True)
@@ -56,8 +64,7 @@ class ZenohConfig:
     def __post_init__(self):
         for name in ("listen", "connect"):
             for ep in getattr(self, name):
-                check(isinstance(ep, str) and ep.startswith("tcp/"), name,
-                      "zenoh endpoints of the form tcp/HOST:PORT")
+                check(_endpoint_ok(ep), name, f"zenoh endpoints of the form tcp/HOST:PORT, PORT 1..65535 (got {ep!r})")
                 if not self.allow_non_loopback:
                     check(ep.startswith(LOOPBACK_PREFIXES), name,
                           "loopback endpoints (tcp/127.0.0.1:PORT) unless allow_non_loopback = true")
@@ -372,6 +379,8 @@ def load(path: str | Path) -> Config:
         text = path.read_text()
     except OSError as e:
         raise ConfigError(str(path), "(file)", f"a readable TOML file ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(str(path), "(file)", f"a UTF-8 TOML file (byte {e.start}: {e.reason})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

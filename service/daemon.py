@@ -7,15 +7,24 @@ timeout only so it can keep up status and watchdog while no samples come). The l
 :meth:`service.pipeline.Pipeline.step`, publishes the attitude payloads and, every ``output.status_period_s``, the status; it pings the systemd watchdog.
 The main thread only waits for SIGTERM/SIGINT, then stops the loop and the readers, flushes
 and closes the recording and the zenoh session, and exits 0.
+
+Start-up fails in one line: every failure before READY (the configuration, a recorder
+directory that cannot be created, a zenoh endpoint that cannot be opened, two ports on one
+device, anything unforeseen) is a :class:`StartupError` whose message names the file, key or
+port and the cause; ``compass run`` prints it as its last line, without a traceback, and exits
+2, which ``Restart=on-failure`` does not take for a crash to retry at once (systemd/compass.service).
 """
 
 from __future__ import annotations
 
 import logging
+import re
 import signal
 import sys
 import threading
 import time
+
+import zenoh
 
 from drivers.imu.can_bridge import CanReader, bus_factory
 from drivers.recording import RecordingWriter
@@ -43,6 +52,30 @@ def add_arguments(p):
                    help="also print every published attitude payload as a JSON line on stdout")
 
 
+class StartupError(Exception):
+    """A failure before READY; ``str()`` is the one line shown (file, key or port, and why)."""
+
+
+def _zenoh_reason(e: Exception) -> str:
+    """A zenoh error without its Rust source locations ("... at /root/.cargo/...rs:61.")."""
+    return re.sub(r"\s*\bat \S+\.rs:\d+\.?|[][]", "", str(e)).strip(" .")
+
+
+def _shared_ports(cfg) -> str:
+    """"" or which two keys name the same device (two readers would split its bytes)."""
+    seen: dict[str, str] = {}
+    ports = [("imu.port", cfg.imu.port if cfg.imu is not None and cfg.imu.transport == "serial" else "")]
+    ports += [(f"gnss.{k}.port", rx.port) for k, rx in sorted(cfg.gnss.items())]
+    ports += [("nmea.port", cfg.nmea.port if cfg.nmea is not None else "")]
+    for key, port in ports:
+        if not port or port.startswith("loop://"):
+            continue
+        if port in seen:
+            return f"{cfg.source}: {key}: a port of its own ({port!r} is also {seen[port]})"
+        seen[port] = key
+    return ""
+
+
 def load_pipeline(path: str):
     """Configuration and pipeline, or ConfigError naming the file and key (a receiver type
     whose driver needs a missing package is one: ``service.config.build``)."""
@@ -64,19 +97,47 @@ class Daemon:
         self.nmea: NmeaWriter | None = None
         self.fixer = None                  # service.fixer.FixerThread when GNSS is wired
         self.persist: StatePersistence | None = None
+        self._session = None
 
     def request_stop(self, *_):
         self.stop_event.set()
 
     def run(self) -> int:
-        cfg = self.cfg
+        """Start, report ready, serve until SIGTERM/SIGINT; 0. A failure before READY raises
+        :class:`StartupError` after closing what was opened."""
         signal.signal(signal.SIGTERM, self.request_stop)
         signal.signal(signal.SIGINT, self.request_stop)
         start_ns = self.clock()
+        try:
+            pubs, session = self._start()
+        except StartupError:
+            self._abort()
+            raise
+        except Exception as e:               # unforeseen: still one line, never a traceback
+            log.debug("start-up failed", exc_info=True)
+            self._abort()
+            raise StartupError(f"start-up failed: {type(e).__name__}: {e}") from None
+        return self._serve(pubs, session, start_ns)
+
+    def _start(self):
+        """Everything before READY: recorder, zenoh, fixer and warm-up, readers, state."""
+        cfg = self.cfg
+        shared = _shared_ports(cfg)
+        if shared:
+            raise StartupError(shared)
         if cfg.recorder.enabled:
-            self.recorder = RecordingWriter(cfg.recorder.dir, cfg.recorder.max_file_bytes,
-                                            cfg.recorder.max_files)
-        session = daemon_session(cfg.zenoh)
+            try:
+                self.recorder = RecordingWriter(cfg.recorder.dir, cfg.recorder.max_file_bytes,
+                                                cfg.recorder.max_files)
+            except OSError as e:
+                raise StartupError(f"{cfg.source}: recorder.dir: a directory the daemon can create and "
+                                   f"write ({cfg.recorder.dir!r}: {e.strerror or e})") from None
+        try:
+            self._session = daemon_session(cfg.zenoh)
+        except zenoh.ZError as e:
+            raise StartupError(f"{cfg.source}: zenoh.listen: endpoints the daemon can open "
+                               f"({', '.join(cfg.zenoh.listen + cfg.zenoh.connect)}: {_zenoh_reason(e)})") from None
+        session = self._session
         pubs = Publishers(session, cfg.device_id)
         # GNSS compass: numba kernels compiled/loaded before any port opens, fixer thread started
         self.fixer = start_fixer(self.pipeline, session, cfg.device_id)
@@ -93,12 +154,27 @@ class Daemon:
                                               on_open=spec.on_open, clock=self.clock)
         if cfg.nmea is not None:
             self.nmea = NmeaWriter(cfg.nmea)
-            self.nmea.start()
         # saved calibration / gyro bias: loaded before the loop starts, saved from it (service.state_store)
         self.persist = StatePersistence(StateStore(cfg.state.dir, sensor_fingerprint(cfg),
                                                    period_s=cfg.state.save_period_s),
                                         self.pipeline.estimator, background=True)
         self.persist.start()
+        return pubs, session
+
+    def _abort(self) -> None:
+        """Close what a failed start opened (no thread runs yet but the fixer and state writer)."""
+        for closer in (getattr(self.fixer, "stop", None), getattr(self.recorder, "close", None),
+                       getattr(getattr(self, "_session", None), "close", None)):
+            if closer is not None:
+                try:
+                    closer()
+                except Exception:            # best effort: the process exits next
+                    log.debug("closing after a failed start", exc_info=True)
+
+    def _serve(self, pubs, session, start_ns: int) -> int:
+        cfg = self.cfg
+        if self.nmea is not None:
+            self.nmea.start()
         loop = threading.Thread(target=self._loop, args=(pubs, start_ns), name="attitude-loop")
         for r in self.readers.values():
             r.start()
@@ -182,8 +258,14 @@ def main(args) -> int:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
-        cfg, pipeline = load_pipeline(args.config)
-    except ConfigError as e:
-        print(f"compass run: {e}", file=sys.stderr)
+        try:
+            cfg, pipeline = load_pipeline(args.config)
+        except ConfigError:
+            raise
+        except Exception as e:               # a pipeline that cannot be built: one line too
+            log.debug("pipeline failed", exc_info=True)
+            raise StartupError(f"{args.config}: start-up failed: {type(e).__name__}: {e}") from None
+        return Daemon(cfg, pipeline, json_out=sys.stdout if args.json else None).run()
+    except (ConfigError, StartupError) as e:
+        print(f"compass run: {e}", file=sys.stderr, flush=True)
         return 2
-    return Daemon(cfg, pipeline, json_out=sys.stdout if args.json else None).run()

@@ -14,7 +14,10 @@ file, which :meth:`StateStore.load` removes.
 
 Loading never raises for bad content: a missing file, bad JSON, a wrong format/version, a
 checksum mismatch or a fingerprint of another sensor configuration give ``Loaded(payload=None,
-reason=...)`` and a logged warning, and the daemon starts uncalibrated.
+reason=...)`` and a logged warning, and the daemon starts uncalibrated. So does a file that
+passes all of that but whose content the estimator cannot take (``magcal`` null or a string:
+its ``restore_persistent_state`` raises before it applies anything): ``invalid content (...)``.
+The next save replaces an ignored file.
 
 :class:`StatePersistence` is what the daemon runs: ``start()`` once before the loop (load and
 hand the payload to the estimator), ``tick(now_s)`` from the loop (a save every ``period_s``),
@@ -244,7 +247,14 @@ class StatePersistence:
             return None
         self.loaded = self.store.load()
         if self.loaded.payload is not None:
-            self.restore_note = self.estimator.restore_persistent_state(self.loaded.payload)
+            try:
+                self.restore_note = self.estimator.restore_persistent_state(self.loaded.payload)
+            except Exception as e:       # parses, checksum right, content not what it must be
+                self.loaded = Loaded(None, f"invalid content ({type(e).__name__}: {e})")
+                self.restore_note = ""
+                log.warning("ignoring saved state %s: %s; it is replaced at the next save",
+                            self.store.path, self.loaded.reason)
+                return self.loaded
             if self.restore_note:
                 log.warning("saved state partly ignored: %s", self.restore_note)
         return self.loaded
