@@ -159,6 +159,7 @@ class AidingSwitch:
         usable = fixed and integrity_ok and math.isfinite(yaw_rad) and math.isfinite(sigma_rad) and sigma_rad > 0
         if usable:
             self._t_gnss_ok = t_s
+            self._gnss_reason = ""                  # the heading is fixed: no reason to show
             self.counts["gnss_accepted"] += 1
             self._set_source(GNSS_FIXED, filter_sigma_rad)
             self._floor = sigma_rad

@@ -24,6 +24,10 @@ mapped to it by the lower envelope of ``t_rx_ns - t_gps`` over recent epochs min
 configured receiver output latency ``gnss_latency_s``, and the same mapping, inverted, gives the
 GPS time of an attitude sample (``AttitudeSample.gps_minus_mono_ns``, None before the first epoch).
 
+Gyro outages (``core.gyro_outage``): while the gyro is silent an epoch's fixed heading is
+published on its own (:meth:`Fusion.poll`, at the GNSS rate); after a long gap the inertial
+filter starts again and publishes nothing until a fixed GNSS heading has set its yaw.
+
 Output: :meth:`Fusion.output` returns a ``core.attitude.AttitudeSample`` (radians), ``status()``
 plain counters; the payloads are built in the service (``service.payloads``).
 """
@@ -37,13 +41,14 @@ from collections import deque
 import numpy as np
 
 from core.aiding_switch import AidingSwitch
-from core.attitude import FUSE_YAW, AttitudeSample, sample_from_output
+from core.attitude import FUSE_YAW, AttitudeFilter, AttitudeSample, sample_from_output
 from core.constants import SECONDS_PER_WEEK
 from core.frames import GnssEpoch, KeplerEphemeris
 from core.gnss.engine import GnssEngine
 from core.gnss.ephemeris_state import SavedEphemerides
 from core.gnss.fix_records import AttitudeHint, FixEvent
 from core.gnss.fusion_params import FusionParams
+from core.gyro_outage import GyroOutage, gnss_only_sample
 from core.magcal import MagCalibration
 from core.wmm import local_field
 
@@ -112,6 +117,9 @@ class Fusion:
         self._ephemerides = SavedEphemerides()
         self._out = None
         self._rate_rps = np.full(3, np.nan)
+        self.outage = GyroOutage()
+        self._gnss_only: list[AttitudeSample] = []  # headings of epochs without gyro, to publish
+        self._att_counts_before: dict[str, int] = {}  # counters of filters replaced after outages
 
     # -- estimator protocol
     def on_accel(self, rec) -> None:
@@ -127,6 +135,8 @@ class Fusion:
             for ev in self.link.poll():
                 self._on_fix_event(ev)
         t_ns = int(rec["t_ns"])
+        if self.outage.on_gyro(t_ns):
+            self._restart_inertial()
         out = self.att.step(t_ns, rec["rate_rps"], self._acc)      # magnetometer: via the switch
         self._acc = None
         if out["t_ns"] < 0:
@@ -151,11 +161,26 @@ class Fusion:
             self.counters["hints"] += 1
         self.link.submit(frame, t_rx_ns, hint)
 
+    def poll(self) -> list[AttitudeSample]:
+        """Take the fixer's results now (they are otherwise taken at the next gyro sample) and
+        return :meth:`gnss_only_samples`: the loop's call when no gyro sample came."""
+        if self.link is not None:
+            for ev in self.link.poll():
+                self._on_fix_event(ev)
+        return self.gnss_only_samples()
+
+    def gnss_only_samples(self) -> list[AttitudeSample]:
+        """The GNSS-only samples (``core.gyro_outage``) of the epochs taken since the last call,
+        in epoch order; each is older than any inertial output that follows it."""
+        out, self._gnss_only = self._gnss_only, []
+        return out
+
     def output(self) -> AttitudeSample | None:
         """The newest estimate: the published yaw sigma and source from the aiding switch, the
-        yaw rate from the bias-corrected body rate; None before the first accepted gyro sample."""
+        yaw rate from the bias-corrected body rate; None before the first accepted gyro sample
+        and while a filter started after a gyro outage waits for its GNSS yaw."""
         o = self._out
-        if o is None:
+        if o is None or self.outage.awaiting_since is not None:
             return None
         return sample_from_output(o, self.source(int(o["t_ns"])),
                                   self.switch.published_sigma(float(o["sigma_yaw_rad"])),
@@ -173,7 +198,7 @@ class Fusion:
     def hint_at(self, t_ns: int) -> AttitudeHint:
         """The inertial estimate at the last output at or before ``t_ns`` (from the history)."""
         n = min(self._h_n, len(self._h_t))
-        if n == 0:
+        if n == 0 or self.outage.silent_at(t_ns):         # no gyro: the inertial estimate is stale
             return AttitudeHint(t_ns)
         order = (np.arange(self._h_n - n, self._h_n)) % len(self._h_t)
         ts = self._h_t[order]
@@ -211,9 +236,49 @@ class Fusion:
         self.last_fix = ev
         if not self.mag_reference_set and ev.position is not None:
             self._set_mag_reference(ev)
-        self._gnss_yaw_aiding(ev)
+        if self.outage.gnss_only(ev):
+            self._gnss_only_output(ev)
+        else:
+            self._gnss_yaw_aiding(ev)
         if self.on_fix is not None:
             self.on_fix(ev)
+
+    def _gnss_only_output(self, ev: FixEvent) -> None:
+        """An epoch of a gyro outage: its heading published on its own; the aiding switch told
+        (source and reason in the status); fused only into a filter started after the outage
+        (its first GNSS yaw sets the yaw), never into one that has not seen the epoch's time."""
+        p = self.p
+        s = gnss_only_sample(ev, p.yaw_sigma_floor_deg * DEG, p.pitch_sigma_floor_deg * DEG,
+                             self.att.setup != "yaw_only", self.gps_minus_mono_ns)
+        if s is not None:
+            self._gnss_only.append(s)
+            self.outage.counters["gnss_only_samples"] += 1
+        if self.outage.awaiting_since is not None and ev.t_ns >= self.outage.awaiting_since:
+            self._gnss_yaw_aiding(ev)
+            if self.switch.fuse_status & FUSE_YAW:
+                self.outage.reinitialised(ev)
+            return
+        self.switch.on_gnss_yaw(ev.t_ns * 1e-9, ev.yaw_rad, max(ev.sigma_yaw_rad, p.yaw_sigma_floor_deg * DEG),
+                                ev.fixed, not ev.integrity, _lost_reason(ev), math.inf)
+
+    def _restart_inertial(self) -> None:
+        """A new inertial filter after a long gyro gap (``core.gyro_outage``): same parameters
+        and set-up, the gyro bias and the magnetometer reference kept, no yaw until the GNSS."""
+        old = self.att
+        for k, v in old.counters().items():
+            self._att_counts_before[k] = self._att_counts_before.get(k, 0) + v
+        att = AttitudeFilter(old.params, old.setup)
+        bias = old.gyro_bias_rps
+        # the bias and its confidence carry over, grown by its random walk over the gap
+        gap_s = (self.outage.t_gyro_ns - old.t_ns) * 1e-9 if old.t_ns >= 0 else 0.0
+        var = max(float(np.nanmax(np.diag(old.covariance)[3:])), 0.0) + old.params.gyro_bias_rw_rps_rts ** 2 * gap_s
+        att.set_gyro_bias(np.where(np.isfinite(bias), bias, 0.0),
+                          min(math.sqrt(var), old.params.gyro_bias_init_sigma_rps))
+        if self.wmm is not None:
+            att.set_mag_reference(self.wmm.field_ned_ut)
+        self.att = att
+        self._h_n = 0
+        self._out = None
 
     def _set_mag_reference(self, ev: FixEvent) -> None:
         lat, lon, h = ev.position
@@ -257,8 +322,9 @@ class Fusion:
     def status(self) -> dict:
         """Counters and states (plain values); the last fix event is :attr:`last_fix` and the
         engine's integrity events ``link.engine.integrity_events`` (typed, for the service)."""
-        out = {"counters": dict(self.counters), "mag_reference": self.mag_reference_set,
-               "aiding": self.switch.status(), "attitude": self.att.counters()}
+        att = {k: v + self._att_counts_before.get(k, 0) for k, v in self.att.counters().items()}
+        out = {"counters": {**self.counters, **self.outage.counters}, "mag_reference": self.mag_reference_set,
+               "aiding": self.switch.status(), "attitude": att}
         engine = getattr(self.link, "engine", None)
         if engine is not None:
             out["gnss"] = engine.status()

@@ -2,9 +2,12 @@
 
 Threads: one :class:`drivers.transport.SerialReader` per configured port (bytes -> recorder,
 parser, sink -> rings; a CAN IMU bridge gets a :class:`drivers.imu.can_bridge.CanReader`) and the
-attitude loop, woken by each gyro sample (it waits on the pipeline's event, with a 0.1 s
-timeout only so it can keep up status and watchdog while no samples come). The loop runs
-:meth:`service.pipeline.Pipeline.step`, publishes the attitude payloads and, every ``output.status_period_s``, the status; it pings the systemd watchdog.
+attitude loop, woken by each gyro sample and each GNSS frame (it waits on the pipeline's event,
+with a 0.05 s timeout so that it keeps up the GNSS heading, status, alarms and watchdog while
+no samples come). The loop runs :meth:`service.pipeline.Pipeline.step` with the clock's time,
+publishes the attitude payloads, checks every port's stream (``service.health``: ok, silent,
+lost, the gyro rate) and publishes the status every ``output.status_period_s`` and at once
+when an alarm is raised or cleared; it pings the systemd watchdog.
 The main thread only waits for SIGTERM/SIGINT, then stops the loop and the readers, flushes
 and closes the recording and the zenoh session, and exits 0.
 
@@ -33,16 +36,17 @@ from service.config import ConfigError, load
 from service.fixer import start_fixer
 from service.fixer import warm_up as fixer_warm_up
 from service.nmea import NmeaWriter
+from service.health import Alarms, StreamHealth
 from service.payloads import fusion_status, to_json
-from service.pipeline import Pipeline
+from service.pipeline import IMU_PORT, Pipeline
 from service.sdnotify import Notifier
 from service.state_store import StatePersistence, StateStore, sensor_fingerprint
-from service.status import LoopStats, build_status
+from service.status import LoopStats, build_status, device_alarms
 from service.zenoh_io import Publishers, daemon_session
 
 log = logging.getLogger("compass")
 
-WAKE_TIMEOUT_S = 0.1
+WAKE_TIMEOUT_S = 0.05
 FLUSH_PERIOD_NS = 1_000_000_000
 
 
@@ -213,6 +217,10 @@ class Daemon:
     def _loop(self, pubs, start_ns: int) -> None:
         p, clock, cfg = self.pipeline, self.clock, self.cfg
         stats = LoopStats(clock())
+        streams = {name: StreamHealth(name, start_ns, imu=name == IMU_PORT,
+                                      nominal_rate_hz=cfg.imu.gyro_rate_hz if cfg.imu is not None else None)
+                   for name in p.ports}
+        alarms = Alarms()
         period_ns = int(cfg.output.status_period_s * 1e9)
         next_status = clock() + period_ns
         next_flush = clock() + FLUSH_PERIOD_NS
@@ -222,7 +230,7 @@ class Daemon:
             p.wakeup.clear()
             try:
                 steps0 = p.steps
-                for payload in p.step():
+                for payload in p.step(clock()):
                     text = to_json(payload)
                     pubs.attitude(text)
                     if nmea is not None:
@@ -233,15 +241,11 @@ class Daemon:
                 if p.steps > steps0:
                     stats.record(p.steps - steps0, now - p.batch_first_t_ns)
                 self.persist.tick(now * 1e-9)
-                if now >= next_status:
-                    next_status += period_ns * max(1, (now - next_status) // period_ns + 1)
-                    status = build_status(now, start_ns, cfg.device_id, self.readers, p, stats, self.recorder)
-                    status["state"] = self.persist.status()
-                    if self.fixer is not None:
-                        status["fusion"] = fusion_status(p.estimator, self.fixer.status())
-                    if nmea is not None:
-                        status["nmea"] = nmea.status()
-                    pubs.status(status)
+                changed = alarms.update(self._alarms_wanted(now, streams), now, p.gps_minus_mono_ns)
+                if changed or now >= next_status:
+                    if now >= next_status:
+                        next_status += period_ns * max(1, (now - next_status) // period_ns + 1)
+                    pubs.status(self._status(now, start_ns, stats, streams, alarms))
                     if out is not None:
                         out.flush()
                 if self.recorder is not None and now >= next_flush:
@@ -252,6 +256,33 @@ class Daemon:
                 if self.loop_errors <= 10:
                     log.exception("attitude loop step failed")
             self.notifier.watchdog_due()
+
+    def _alarms_wanted(self, now: int, streams: dict) -> set[str]:
+        """Every stream's state at ``now`` (service.health) and the alarms it and the IMU decoder raise."""
+        p = self.pipeline
+        wanted = device_alarms(p)
+        for name, h in streams.items():
+            reader = self.readers.get(name)
+            act = p.activity[name]
+            h.update(now, act.last_frame_ns, reader is not None and reader.state == "open",
+                     tuple(act.epoch_gps_s), p.last_t_ns, p.steps)
+            wanted |= h.alarms()
+        return wanted
+
+    def _status(self, now: int, start_ns: int, stats: LoopStats, streams: dict, alarms: Alarms) -> dict:
+        status = build_status(now, start_ns, self.cfg.device_id, self.readers, self.pipeline, stats,
+                              streams, alarms, self.recorder)
+        status["state"] = self.persist.status()
+        if self.fixer is not None:
+            est = self.pipeline.estimator
+            ev = est.last_fix
+            age = None if ev is None or ev.t_ns < 0 else (now - ev.t_ns) * 1e-9
+            interval = max((h.interval_s for n, h in streams.items() if n != IMU_PORT), default=1.0)
+            status["fusion"] = fusion_status(est, self.fixer.status(), age,
+                                             age is None or age > 2.0 * interval + 1.0)
+        if self.nmea is not None:
+            status["nmea"] = self.nmea.status()
+        return status
 
 
 def main(args) -> int:

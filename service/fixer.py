@@ -82,10 +82,11 @@ class FixerThread(threading.Thread):
     """Runs the GNSS engine on the frames of a :class:`RingLink` and publishes each FixEvent
     (``publish(text)`` with its JSON fix payload)."""
 
-    def __init__(self, link: RingLink, publish=None):
+    def __init__(self, link: RingLink, publish=None, notify=None):
         super().__init__(name="gnss-fixer", daemon=True)
         self.link = link
         self.publish = publish
+        self.notify = notify                # called after results were queued (wakes the loop)
         self.stop_event = threading.Event()
         self.counters = {"frames": 0, "epochs": 0, "errors": 0, "busy_s": 0.0}
 
@@ -112,6 +113,8 @@ class FixerThread(threading.Thread):
                 for ev in events:
                     c["epochs"] += 1
                     link.from_fixer.push(ev)
+                    if self.notify is not None:
+                        self.notify()
                     if self.publish is not None:
                         try:
                             self.publish(to_json(fix_payload(ev)))
@@ -133,7 +136,7 @@ def start_fixer(pipeline, session, device_id: str) -> FixerThread | None:
         return None
     link = RingLink(est.link.engine)
     pub = session.declare_publisher(key(device_id, "fix"), encoding=zenoh.Encoding.APPLICATION_JSON)
-    thread = FixerThread(link, pub.put)
+    thread = FixerThread(link, pub.put, notify=pipeline.wakeup.set)
     thread.publisher = pub
     est.link = link                      # before any frame: the loop has not started yet
     thread.start()

@@ -27,8 +27,8 @@ from core.gnss.fix_records import FixEvent, IntegrityEvent
 from core.gnss.signals import SYSTEM_NAMES
 from core.gnss.timescales import gps_minus_utc_s
 
-__all__ = ["SCHEMAS", "attitude_payload", "fix_payload", "status_header", "fusion_status",
-           "gps_time", "to_json"]
+__all__ = ["SCHEMAS", "attitude_payload", "fix_payload", "status_header", "status_payload",
+           "fusion_status", "gps_time", "to_json"]
 
 # payload kind (the key's last segment) -> (schema name, version). The version counts
 # incompatible changes of that payload (a field removed or renamed, its type, unit or meaning
@@ -148,25 +148,63 @@ def status_header(now_ns: int, gps_minus_mono_ns: int | None) -> dict:
     return {**_schema("status"), "t_mono_ns": now_ns, **_mapped_gps_time(now_ns, gps_minus_mono_ns)}
 
 
+def _stream(h) -> dict:
+    """A port's stream state (``service.health.StreamHealth``), beside its reader's counters."""
+    out = {"stream": h.state, "last_frame_s": _num(h.age_s, 3), "interval_s": _num(h.interval_s, 6),
+           "silent_after_s": _num(h.silent_after_s, 3), "lost_after_s": _num(h.lost_after_s, 3)}
+    if h.imu:
+        out["gyro_rate_hz"] = _num(h.rate_hz, 2)
+    return out
+
+
+def _alarm_event(e) -> dict:
+    """One raise or clear (``service.health.AlarmEvent``) with its host and GPS time."""
+    return {"alarm": e.alarm, "event": "raised" if e.raised else "cleared", "t_mono_ns": e.t_ns,
+            **_mapped_gps_time(e.t_ns, e.gps_minus_mono_ns)}
+
+
+def status_payload(now_ns: int, gps_minus_mono_ns: int | None, uptime_ns: int, device_id: str,
+                   ports: dict, streams: dict, alarms, loop: dict, recorder: dict | None = None) -> dict:
+    """The status payload's common part: ``ports`` {name: reader and parser counters},
+    ``streams`` {name: ``service.health.StreamHealth``}, ``alarms`` a ``service.health.Alarms``,
+    ``loop`` the loop's figures; the daemon adds ``state``, ``fusion`` and ``nmea``."""
+    out = {**status_header(now_ns, gps_minus_mono_ns), "uptime_s": round(uptime_ns * 1e-9, 3),
+           "device_id": device_id,
+           "ports": {name: {**st, **(_stream(streams[name]) if name in streams else {})}
+                     for name, st in ports.items()},
+           "alarms": sorted(alarms.active), "alarm_events": [_alarm_event(e) for e in list(alarms.events)],
+           "loop": loop}
+    if recorder is not None:
+        out["recorder"] = recorder
+    return out
+
+
 def _integrity_event(e: IntegrityEvent) -> dict:
     return {**_epoch_gps_time(e.week, e.t_gps_s), "flag": e.flag, "reason": e.reason}
 
 
-def _last_fix(ev: FixEvent | None) -> dict | None:
+def _last_fix(ev: FixEvent | None, age_s: float | None) -> dict | None:
     if ev is None:
         return None
     return {**_epoch_gps_time(ev.week, ev.t_gps_s), "state": ev.state, "satellites": ev.n_sats,
-            "integrity_ok": not ev.integrity, "reason": ev.reason}
+            "integrity_ok": not ev.integrity, "reason": ev.reason, "age_s": _num(age_s, 3)}
 
 
-def fusion_status(fusion, fixer_thread: dict) -> dict:
+def fusion_status(fusion, fixer_thread: dict, last_epoch_age_s: float | None = None,
+                  stale: bool = False) -> dict:
     """``status.fusion``: the fusion's counters (``core.fusion.Fusion.status``), its last fix
-    event, the GNSS engine's integrity events and the fixer thread's counters."""
+    event and how old it is, the GNSS engine's integrity events and the fixer thread's counters.
+    ``stale``: no paired epoch for too long (``service.health``), so the GNSS state is ``none``
+    whatever the last epoch said (it follows the data, not the last event)."""
     out = fusion.status()
-    out["last_fix"] = _last_fix(fusion.last_fix)
+    out["last_fix"] = _last_fix(fusion.last_fix, last_epoch_age_s)
     engine = getattr(fusion.link, "engine", None)
     if engine is not None:
-        out["gnss"]["integrity_events"] = [_integrity_event(e) for e in list(engine.integrity_events)]
+        gnss = out["gnss"]
+        gnss["integrity_events"] = [_integrity_event(e) for e in list(engine.integrity_events)]
+        gnss["last_epoch_s"] = _num(last_epoch_age_s, 3)
+        if stale:
+            gnss["state"], gnss["satellites"] = "none", 0
     else:
         out["gnss"] = None
     out["fixer_thread"] = fixer_thread

@@ -3,9 +3,10 @@ real time and deterministically.
 
 Each record's bytes go to the parser of its port with the record's receive time, the frames
 to the same sinks as live, and the loop steps after each record, exactly as
-:class:`service.pipeline.Pipeline` does in the daemon; nothing reads a clock, so the output
-depends only on the recording (and the configuration, which must be the live run's for the
-output to match it).
+:class:`service.pipeline.Pipeline` does in the daemon, with the record's read time as the
+loop's clock (what lets GNSS frames through while the gyro is silent); nothing reads a clock,
+so the output depends only on the recording (and the configuration, which must be the live
+run's for the output to match it).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ def replay(pipeline, records, emit) -> dict:
         n += 1
         for frame in spec.parser.feed(rec.data, rec.t_ns):
             spec.sink(frame, rec.t_ns)
-        for payload in pipeline.step():
+        for payload in pipeline.step(rec.t_ns):        # the record's read time is the loop's clock
             emit(payload)
     return {"records": n, "unknown_ports": unknown}
 

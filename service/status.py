@@ -1,11 +1,13 @@
-"""The daemon's health report (``compass/<device_id>/status``, every ``output.status_period_s``):
-the loop's rate and lag (:class:`LoopStats`) and the payload's common part (:func:`build_status`).
-Every field: docs/protocol.md; the daemon adds ``state``, ``fusion`` and ``nmea``.
+"""The daemon's health report (``compass/<device_id>/status``, every ``output.status_period_s``
+and at once when an alarm is raised or cleared): the loop's rate and lag (:class:`LoopStats`),
+each port's counters (:func:`port_counters`) and stream state and the alarms
+(``service.health``), assembled by ``service.payloads.status_payload``. Every field:
+docs/protocol.md; the daemon adds ``state``, ``fusion`` and ``nmea``.
 """
 
 from __future__ import annotations
 
-from service.payloads import status_header
+from service.payloads import status_payload
 
 
 class LoopStats:
@@ -34,8 +36,15 @@ class LoopStats:
         return out
 
 
-def build_status(now_ns: int, start_ns: int, device_id: str, readers: dict, pipeline,
-                 loop: LoopStats, recorder=None) -> dict:
+def device_alarms(pipeline) -> set[str]:
+    """The IMU decoder's active device alarms, as ``imu.<sensor>:<reason>``."""
+    if pipeline.imu is None:
+        return set()
+    return {f"imu.{k}:{r}" for k, v in pipeline.imu.status()["alarms_active"].items() for r in v}
+
+
+def port_counters(readers: dict, pipeline) -> dict:
+    """Per port: its reader's state and counters, its parser's, the IMU decoder and lost samples."""
     ports = {}
     imu = pipeline.imu.status() if pipeline.imu is not None else None
     for name, reader in readers.items():
@@ -46,12 +55,14 @@ def build_status(now_ns: int, start_ns: int, device_id: str, readers: dict, pipe
         elif name.startswith("gnss_"):
             st["lost_samples"] = pipeline.gnss[name[5:]].lost
         ports[name] = st
-    out = {**status_header(now_ns, pipeline.gps_minus_mono_ns), "uptime_s": round((now_ns - start_ns) * 1e-9, 3),
-           "device_id": device_id, "ports": ports,
-           "alarms": [] if imu is None else
-           [f"imu.{k}:{r}" for k, v in imu["alarms_active"].items() for r in v],
-           "loop": {**loop.snapshot(now_ns), "late_gnss": pipeline.counters["late_gnss"],
-                    "ring_lost": pipeline.gyro.lost}}
-    if recorder is not None:
-        out["recorder"] = dict(recorder.counters)
-    return out
+    return ports
+
+
+def build_status(now_ns: int, start_ns: int, device_id: str, readers: dict, pipeline,
+                 loop: LoopStats, streams: dict, alarms, recorder=None) -> dict:
+    c = pipeline.counters
+    return status_payload(now_ns, pipeline.gps_minus_mono_ns, now_ns - start_ns, device_id,
+                          port_counters(readers, pipeline), streams, alarms,
+                          {**loop.snapshot(now_ns), "late_gnss": c["late_gnss"], "late_gyro": c["late_gyro"],
+                           "gnss_without_gyro": c["gnss_without_gyro"], "ring_lost": pipeline.gyro.lost},
+                          dict(recorder.counters) if recorder is not None else None)

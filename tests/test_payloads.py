@@ -142,11 +142,17 @@ class _Fusion:
 def test_fusion_status_last_fix_and_integrity_events():
     engine = type("Engine", (), {"integrity_events": [IntegrityEvent(2320, 116401.0, "yaw_gate", "11 deg off")]})()
     ev = FixEvent(0, 2320, 116402.0, state="fixed", n_sats=8, reason="")
-    st = fusion_status(_Fusion(ev, engine), {"frames": 3})
+    st = fusion_status(_Fusion(ev, engine), {"frames": 3}, 0.4321, stale=False)
     assert st["last_fix"] == {"gps_week": 2320, "gps_tow_s": 116402.0, "utc": "2024-06-24T08:19:44.000Z",
-                              "state": "fixed", "satellites": 8, "integrity_ok": True, "reason": ""}
+                              "state": "fixed", "satellites": 8, "integrity_ok": True, "reason": "",
+                              "age_s": 0.432}
+    assert st["gnss"]["state"] == "fixed" and st["gnss"]["last_epoch_s"] == 0.432
     assert st["gnss"]["integrity_events"] == [{"gps_week": 2320, "gps_tow_s": 116401.0,
                                                "utc": "2024-06-24T08:19:43.000Z", "flag": "yaw_gate",
                                                "reason": "11 deg off"}]
     assert st["fixer_thread"] == {"frames": 3} and st["counters"] == {"fix_events": 1}
     assert fusion_status(_Fusion(None, None), {})["last_fix"] is None
+    # no paired epoch for too long: the state follows the data, not the last event
+    stale = fusion_status(_Fusion(ev, engine), {}, 20.0, stale=True)
+    assert stale["gnss"]["state"] == "none" and stale["gnss"]["satellites"] == 0
+    assert stale["last_fix"]["state"] == "fixed" and stale["last_fix"]["age_s"] == 20.0

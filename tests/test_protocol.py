@@ -15,7 +15,8 @@ import pytest
 from core.attitude import AttitudeSample
 from core.gnss.fix_records import FixEvent
 from protocol_schema import KINDS, PROTOCOL_MD, Checker, assert_documented, load_tables, parse_type
-from service.payloads import SCHEMAS, attitude_payload, fix_payload
+from service.health import Alarms, StreamHealth
+from service.payloads import SCHEMAS, attitude_payload, fix_payload, status_payload
 
 NAN = math.nan
 TABLES = load_tables()
@@ -94,18 +95,26 @@ def test_built_payloads_have_exactly_the_documented_fields_in_order():
 
 
 def _status():
-    return {"schema": "compass.status", "version": 1, "t_mono_ns": 1, "gps_week": None, "gps_tow_s": None,
-            "utc": None, "uptime_s": 1.0, "device_id": "x",
-            "ports": {"imu": {"state": "open", "url": "/dev/x", "last_error": "", "opens": 1, "open_failures": 0,
-                              "disconnects": 0, "reads": 3, "sink_errors": 0, "parser_errors": 0,
-                              "recorder_errors": 0, "lost_samples": 0, "frames": 9,
-                              "decoder": {"alarm": False, "alarms_active": {"gyro_z": ["EA"]}, "acc_temp_c": None,
-                                          "clock_drift_ppm": 1.5, "gyro_records": 3}}},
-            "alarms": ["imu.gyro_z:EA"],
-            "loop": {"rate_hz": 265.0, "worst_lag_ms": 1.0, "worst_lag_ms_total": 2.0, "steps": 3,
-                     "late_gnss": 0, "ring_lost": 0},
-            "state": {"enabled": True, "path": "/x", "saves": 0, "save_errors": 0, "superseded": 0,
-                      "loaded": None, "restore_note": ""}}
+    """A status as service.payloads builds it, with a stream state and an alarm raised."""
+    imu = StreamHealth("imu", 0, imu=True, nominal_rate_hz=265.0)
+    imu.update(2_000_000_000, 1_800_000_000, True, gyro_t_ns=1_790_000_000, gyro_steps=500)
+    alarms = Alarms()
+    alarms.update({"imu_silent", "imu.gyro_z:EA"}, 2_000_000_000, 10**18)
+    ports = {"imu": {"state": "open", "url": "/dev/x", "last_error": "", "opens": 1, "open_failures": 0,
+                     "disconnects": 0, "reads": 3, "sink_errors": 0, "parser_errors": 0,
+                     "recorder_errors": 0, "lost_samples": 0, "frames": 9,
+                     "decoder": {"alarm": False, "alarms_active": {"gyro_z": ["EA"]}, "acc_temp_c": None,
+                                 "clock_drift_ppm": 1.5, "gyro_records": 3}}}
+    loop = {"rate_hz": 265.0, "worst_lag_ms": 1.0, "worst_lag_ms_total": 2.0, "steps": 3,
+            "late_gnss": 0, "late_gyro": 0, "gnss_without_gyro": 0, "ring_lost": 0}
+    st = status_payload(2_000_000_000, None, 2_000_000_000, "x", ports, {"imu": imu}, alarms, loop)
+    st["state"] = {"enabled": True, "path": "/x", "saves": 0, "save_errors": 0, "superseded": 0,
+                   "loaded": None, "restore_note": ""}
+    assert st["ports"]["imu"]["stream"] == "silent" and st["alarms"] == ["imu.gyro_z:EA", "imu_silent"]
+    assert [(e["alarm"], e["event"]) for e in st["alarm_events"]] == [("imu.gyro_z:EA", "raised"),
+                                                                       ("imu_silent", "raised")]
+    assert st["alarm_events"][0]["gps_week"] is not None
+    return st
 
 
 @pytest.mark.parametrize("kind, edit, expect", [
@@ -126,6 +135,8 @@ def _status():
      "status.ports.imu.decoder.alarms_active.gyro_x[0]: 1 is not string"),
     ("status", lambda p: p["loop"].update(extra=1), "status.loop.extra: not documented"),
     ("status", lambda p: p.update(fusion={}), "status.fusion.counters: missing"),
+    ("status", lambda p: p["ports"]["imu"].pop("stream"), "status.ports.imu.stream: missing"),
+    ("status", lambda p: p["alarm_events"][0].update(t_mono_ns=None), "status.alarm_events[0].t_mono_ns: None"),
 ])
 def test_checker_catches_each_kind_of_deviation(kind, edit, expect):
     good = {"attitude": attitude_payload(5, _sample(), 3), "fix": fix_payload(_fix()), "status": _status()}[kind]
