@@ -58,6 +58,7 @@ class StreamHealth:
                                                   else gnss_thresholds_s(self.interval_s))
         self.rate_hz: float | None = None
         self._rate_marks: deque = deque()        # (newest gyro sample time, gyro steps) per update
+        self._ok_since_ns: int | None = None
 
     def update(self, now_ns: int, last_frame_ns: int | None, reader_open: bool,
                epoch_gps_s=(), gyro_t_ns: int | None = None, gyro_steps: int = 0) -> str:
@@ -73,23 +74,29 @@ class StreamHealth:
         else:
             self.state = "ok"
         if self.imu:
-            self._update_rate(gyro_t_ns, gyro_steps)
+            self._update_rate(now_ns, gyro_t_ns, gyro_steps)
         return self.state
 
-    def _update_rate(self, t_ns: int | None, steps: int) -> None:
-        """Gyro samples per second of their own time over the last RATE_WINDOW_S (None unless ok)."""
+    def _update_rate(self, now_ns: int, t_ns: int | None, steps: int) -> None:
+        """Gyro samples per second of their own time over the last RATE_WINDOW_S; None unless
+        the stream has been ok for two windows (the backlog a stalled port delivers at once,
+        with the bridge clock's mapping catching up, is not a rate)."""
         marks = self._rate_marks
         if self.state != "ok" or t_ns is None:
             marks.clear()
             self.rate_hz = None
+            self._ok_since_ns = None
             return
+        if self._ok_since_ns is None:
+            self._ok_since_ns = now_ns
         if not marks or t_ns > marks[-1][0]:
             marks.append((t_ns, steps))
         window_ns = RATE_WINDOW_S * 1e9
         while len(marks) > 2 and t_ns - marks[1][0] >= window_ns:
             marks.popleft()
         t0, n0 = marks[0]
-        self.rate_hz = (steps - n0) / ((t_ns - t0) * 1e-9) if t_ns - t0 >= window_ns else None
+        settled = now_ns - self._ok_since_ns >= 2 * window_ns
+        self.rate_hz = (steps - n0) / ((t_ns - t0) * 1e-9) if settled and t_ns - t0 >= window_ns else None
 
     def alarms(self) -> set[str]:
         out = set()

@@ -61,17 +61,31 @@ def _yaw_deg(x_rad, nd: int = 4):
     return None if d is None else d % 360.0
 
 
+def _utc_date(day: int, _cache: dict = {}) -> str:
+    """"YYYY-MM-DDT" of the ``day``-th UTC day since 1980-01-06 (a few per run: cached)."""
+    text = _cache.get(day)
+    if text is None:
+        if len(_cache) > 64:
+            _cache.clear()
+        text = _cache[day] = (_GPS_EPOCH + _dt.timedelta(days=day)).strftime("%Y-%m-%dT")
+    return text
+
+
 def gps_time(gps_ns: int | None) -> dict:
     """``gps_week``, ``gps_tow_s`` and ``utc`` of a GPS time in ns since the GPS epoch (None:
-    all three null)."""
+    all three null). The UTC text is put together from whole milliseconds (the date of each
+    day once): this runs for every attitude sample."""
     if gps_ns is None:
         return dict(_NO_GPS_TIME)
     us = (int(gps_ns) + 500) // 1000
     week, tow_us = divmod(us, WEEK_US)
     utc_ms = (us + 500) // 1000 - gps_minus_utc_s(us * 1e-6) * 1000
-    utc = _GPS_EPOCH + _dt.timedelta(milliseconds=utc_ms)
+    day, ms = divmod(utc_ms, 86_400_000)
+    s, ms = divmod(ms, 1000)
+    h, s = divmod(s, 3600)
+    m, s = divmod(s, 60)
     return {"gps_week": week, "gps_tow_s": tow_us / 1e6,
-            "utc": utc.strftime("%Y-%m-%dT%H:%M:%S.") + f"{utc.microsecond // 1000:03d}Z"}
+            "utc": f"{_utc_date(day)}{h:02d}:{m:02d}:{s:02d}.{ms:03d}Z"}
 
 
 def _mapped_gps_time(t_mono_ns: int, gps_minus_mono_ns: int | None) -> dict:
@@ -211,6 +225,9 @@ def fusion_status(fusion, fixer_thread: dict, last_epoch_age_s: float | None = N
     return out
 
 
+_ENCODER = json.JSONEncoder(separators=(",", ":"))     # json.dumps would build one per call
+
+
 def to_json(payload: dict) -> str:
     """The one serialisation of every payload (zenoh, ``replay --json``, ``run --json``)."""
-    return json.dumps(payload, separators=(",", ":"))
+    return _ENCODER.encode(payload)

@@ -40,7 +40,8 @@ def sample_from_output(o, source: str, sigma_yaw_rad: float, rate_body_rps=None,
     kinematics ``psi_dot = (q sin(roll) + r cos(roll)) / cos(pitch)`` (no x gyro needed; an absent
     y gyro, the yaw_only set-up with roll = pitch = 0, contributes nothing); None: no yaw rate.
     """
-    roll, pitch = float(o["roll_rad"]), float(o["pitch_rad"])
+    # one .item() instead of a numpy field access per value (this runs for every loop step)
+    t_ns, yaw, pitch, roll, _, sigma_pitch, sigma_roll, bias = o.item()[:8]
     yaw_rate = math.nan
     if rate_body_rps is not None and math.isfinite(rate_body_rps[2]):
         q, r = (0.0 if not math.isfinite(v) else float(v) for v in rate_body_rps[1:3])
@@ -48,7 +49,6 @@ def sample_from_output(o, source: str, sigma_yaw_rad: float, rate_body_rps=None,
         theta = pitch if math.isfinite(pitch) else 0.0
         if abs(theta) < MAX_RATE_PITCH_RAD:
             yaw_rate = (q * math.sin(phi) + r * math.cos(phi)) / math.cos(theta)
-    b = o["gyro_bias_rps"]
-    return AttitudeSample(int(o["t_ns"]), float(o["yaw_rad"]), float(sigma_yaw_rad), pitch,
-                          float(o["sigma_pitch_rad"]), roll, float(o["sigma_roll_rad"]), source,
-                          yaw_rate, (float(b[0]), float(b[1]), float(b[2])), gps_minus_mono_ns)
+    b = bias.tolist()
+    return AttitudeSample(t_ns, yaw, float(sigma_yaw_rad), pitch, sigma_pitch, roll, sigma_roll, source,
+                          yaw_rate, (b[0], b[1], b[2]), gps_minus_mono_ns)
