@@ -183,7 +183,11 @@ class Pipeline:
 
         configure = getattr(module, "configure", None) if rx.configure else None
         if configure is not None:
-            configure = functools.partial(configure, **rx.configure_options())
+            options = rx.configure_options()
+            can_enable = getattr(module, "SIGNAL_SYSTEMS", None)      # a type that can enable systems
+            if can_enable is not None:
+                options["systems"] = tuple(q for q in self.cfg.section("gnss_dd").system_letters if q in can_enable)
+            configure = functools.partial(configure, **options)
         return PortSpec(gnss_port_name(rid), rx.port, rx.baudrate, module.parser(rid), sink, configure)
 
     def _imu_sink(self, frame, t_rx_ns: int) -> None:

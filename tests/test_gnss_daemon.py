@@ -167,9 +167,10 @@ dir = "{tmp_path / 'state'}"
     print(f"\ngnss_a: {({k: a[k] for k in ('epochs', 'ephemerides', 'positions', 'config_ok', 'config_acks')})}"
           f"\ngnss_b: {({k: b[k] for k in ('epochs', 'ephemerides', 'positions', 'config_ok', 'config_acks')})}")
     assert a["state"] == b["state"] == "open"
-    assert (a["config_acks"], a["config_naks"], a["config_timeouts"]) == (1, 0, 0)     # one CFG-VALSET
+    # u-blox: the CFG-VALSET of the messages, then the one of the [gnss_dd] systems' signals
+    assert (a["config_acks"], a["config_naks"], a["config_timeouts"]) == (2, 0, 0)
     assert (b["config_acks"], b["config_naks"], b["config_timeouts"]) == (4, 0, 0)     # RCI + 3 RAW
-    assert (rx["a"].commands, rx["b"].commands) == (1, 4)     # what the receivers were sent
+    assert (rx["a"].commands, rx["b"].commands) == (2, 4)     # what the receivers were sent
     for port in (a, b):
         assert port["crc_errors"] == port["resyncs"] == port["skipped_bytes"] == 0
         assert port["config_failed"] == 0

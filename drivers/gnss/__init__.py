@@ -12,6 +12,9 @@ when a type is first asked for):
 * ``parser(receiver_id)``: its incremental parser (``drivers.parser.FrameParser``);
 * ``configure(reader, **options)``: the on-open hook that configures the receiver
   (``drivers.gnss.replies``; optional);
+* ``SIGNAL_SYSTEMS`` (optional): the systems (RINEX letters) ``configure`` can enable; the
+  pipeline then passes ``systems=``, those of ``[gnss_dd] systems`` among them (u-blox; a type
+  without it, such as Ashtech, tracks what it tracks: GPS);
 * ``SimulatedOptions`` and ``SimulatedReceiver``: its keys in a scenario's ``[gnss.x]`` and the
   simulated device (``drivers.gnss.simulated``).
 

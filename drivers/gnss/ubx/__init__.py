@@ -34,7 +34,7 @@ from drivers.gnss.ubx.codec import (aid_eph_from_ephemeris, aid_eph_poll, decode
                                     encode_ack, encode_aid_eph, encode_nav_pvt, encode_rawx,
                                     encode_sfrbx, ephemeris_from_aid_eph, nav_pvt_from_position,
                                     position_from_nav_pvt, rawx_from_epoch, rawx_payload)
-from drivers.gnss.ubx.config import PORTS, run_configuration
+from drivers.gnss.ubx.config import PORTS, SIGNAL_SYSTEMS, run_configuration
 from drivers.gnss.ubx.framing import HEADER_LEN, MAX_PAYLOAD, SYNC, UbxFramer, checksum, encode_frame
 from drivers.gnss.ubx.messages import (AID_EPH_LENGTHS, CLS_ACK, CLS_AID, CLS_CFG, CLS_MON, CLS_NAV,
                                        CLS_RXM, CP_STD_INVALID, GNSS_GPS, ID_ACK_ACK, ID_ACK_NAK,
@@ -49,7 +49,7 @@ __all__ = [
     "ALL_SYSTEMS", "AID_EPH_LENGTHS", "AidEphRaw", "CLS_ACK", "CLS_AID", "CLS_CFG", "CLS_MON", "CLS_NAV", "CLS_RXM",
     "CP_STD_INVALID", "GNSS_GPS", "HEADER_LEN", "ID_ACK_ACK", "ID_ACK_NAK", "ID_AID_EPH", "ID_CFG_MSG",
     "ID_CFG_RATE", "ID_CFG_VALSET", "ID_NAV_PVT", "ID_RXM_RAWX", "ID_RXM_SFRBX", "LOCKTIME_MAX_MS",
-    "MAX_PAYLOAD", "NAV_PVT_LEN", "NavPvtRaw", "Options", "PORTS", "RawxMeas", "RawxRaw", "SIG_GPS_L1CA", "SYNC", "SfrbxRaw",
+    "MAX_PAYLOAD", "NAV_PVT_LEN", "NavPvtRaw", "Options", "PORTS", "SIGNAL_SYSTEMS", "RawxMeas", "RawxRaw", "SIG_GPS_L1CA", "SYNC", "SfrbxRaw",
     "SimulatedOptions", "SimulatedReceiver",
     "UBX_CLASSES", "UbxAck", "UbxFramer", "UbxParser", "aid_eph_from_ephemeris", "aid_eph_poll",
     "checksum", "configure", "decode_ack", "decode_aid_eph", "decode_aid_eph_poll", "decode_nav_pvt",
@@ -86,7 +86,9 @@ def configure(reader, **options) -> None:
 
     ``options`` go to :func:`drivers.gnss.ubx.config.run_configuration`: ``generation`` ("auto",
     "9", "8"), ``ports`` (u-blox 9 interfaces, default UART1 and USB), ``meas_period_ms``,
-    ``timeout_s``, ``retries``; a bad value ends the run as ``failed`` with the reason in
-    ``config_status``. Bind them with ``functools.partial(configure, ports=("UART2",))``.
+    ``timeout_s``, ``retries``, ``systems`` (the RINEX letters whose signals to enable, among
+    :data:`SIGNAL_SYSTEMS`; the pipeline passes those of ``[gnss_dd] systems``); a bad value ends
+    the run as ``failed`` with the reason in ``config_status``. Bind them with
+    ``functools.partial(configure, ports=("UART2",))``.
     """
     start_configuration(reader, run_configuration, **options)
