@@ -55,7 +55,6 @@ from core.gnss.dd import DdParams
 from core.gnss.engine import GnssFrontEnd
 from core.gnss.fix_records import AttitudeHint, FixEvent
 from core.gnss.fixed_baseline import solve_fixed
-from core.frames import GnssEpoch, KeplerEphemeris
 from core.gnss.fixer import GnssFixer
 from core.gnss.float_filter import FloatFilterParams
 from core.gnss.fusion_params import CONSTRAINT_SETS, FusionParams
@@ -72,7 +71,6 @@ from sim.cli import RECORD_T0_NS
 from sim.cli import load_source as load_sim_source
 from sim.source import TRUTH
 from sim.truth import TruthEpoch, read_truth
-from sim.world import WorldSource
 
 PAPER = {   # Table 2 (static, 900 starts) and Table 3 (dynamic, 400 starts)
     "paper-static": {"none": (228.97, 700, 423), "length": (48.13, 900, 3),
@@ -237,35 +235,14 @@ def _interval(epochs: list[Epoch]) -> float:
 
 class _CollectLink:
     """The fusion's GNSS link for ``compass ttff``: DDs are formed once and kept with the
-    inertial hint; the attitude side only learns the position (for the WMM field), never a fix.
+    inertial hint; the attitude side only learns the position (for the WMM field), never a fix."""
 
-    ``world`` (a ``sim.world.WorldSource`` flying more than GPS): the parsed epochs carry GPS only
-    (the receivers' byte streams do), so each gets the other systems' observations of the same
-    simulated epoch, and the other systems' ephemerides go to the front end with the first GPS
-    ephemeris (as the receivers would send them) -- until the drivers' encoders put them on the
-    wire."""
-
-    def __init__(self, dd_params: DdParams, world=None):
+    def __init__(self, dd_params: DdParams):
         self.front = GnssFrontEnd(dd_params)
         self.pairs: list = []
         self._events: list = []
-        self.world = world
-        self._world_ephemerides = world is not None
-
-    def _supplement(self, frame):
-        full = self.world.simulated_epoch(frame.receiver_id, frame.gps_week, frame.tow_s)
-        if full is None:
-            return frame
-        return dataclasses.replace(frame, sats=frame.sats + tuple(s for s in full.sats if s.system != "G"))
 
     def submit(self, frame, t_rx_ns: int, hint) -> None:
-        if self.world is not None and isinstance(frame, GnssEpoch):
-            frame = self._supplement(frame)
-        if self._world_ephemerides and isinstance(frame, KeplerEphemeris):
-            self._world_ephemerides = False
-            for e in self.world.ephemerides():
-                if e.system != "G":
-                    self.front.on_frame(e)
         for ea, dd, h in self.front.on_frame(frame, hint):
             self.pairs.append((ea, dd, h))
             if dd is not None:
@@ -278,7 +255,7 @@ class _CollectLink:
         return out
 
 
-def _run_stream(records_or_events, header: dict, cfg, world=None) -> tuple[list, object]:
+def _run_stream(records_or_events, header: dict, cfg) -> tuple[list, object]:
     """Feed a simulator stream (recording records or SimEvents) through the daemon's pipeline
     with the daemon's fusion (``service.fixer.build_fusion``: the configuration's algorithm
     sections, the recording's ports) whose GNSS link only collects; returns the (epoch_a, dd,
@@ -289,7 +266,7 @@ def _run_stream(records_or_events, header: dict, cfg, world=None) -> tuple[list,
     rx = header.get("receivers", {"a": "ubx", "b": "ubx"})
     pcfg = dataclasses.replace(from_dict({"imu": imu, "gnss": {r: {"type": rx[r], "port": "unused"} for r in "ab"}}),
                                sections=cfg.sections)
-    link = _CollectLink(pcfg.section("gnss_dd"), world)
+    link = _CollectLink(pcfg.section("gnss_dd"))
     fusion = build_fusion(pcfg, link)
     pipe = Pipeline(pcfg, estimator=fusion)
     replay(pipe, records_or_events, lambda payload: None)
@@ -330,10 +307,6 @@ def load_scenario(path: Path, cfg, duration_s: float | None, systems=None) -> Ex
     ``systems`` (names) replaces the scenario's ``[gnss] systems``."""
     t0 = time.perf_counter()
     src = load_sim_source(str(path), {"gnss": {"systems": list(systems)}} if systems else None)
-    world = None
-    if isinstance(src, WorldSource) and src.sc.gnss.system_letters != ("G",):
-        src.keep_epochs = True            # the systems beyond GPS in memory (_CollectLink)
-        world = src
     truth_buf = io.BytesIO()
 
     def events():
@@ -351,7 +324,7 @@ def load_scenario(path: Path, cfg, duration_s: float | None, systems=None) -> Ex
         yield first
         yield from gen
 
-    pairs, fusion = _run_stream(chain(), header, cfg, world)
+    pairs, fusion = _run_stream(chain(), header, cfg)
     tmp = Path(os.environ.get("TMPDIR", "/tmp")) / f"compass-ttff-truth-{os.getpid()}.jsonl"
     tmp.write_bytes(truth_buf.getvalue())
     try:

@@ -1,5 +1,5 @@
 """The realistic simulated hardware (scenario ``source = "world"``): trajectory + sensor models +
-two GPS receivers -> the byte streams of the three ports, and the truth rows.
+two GNSS receivers -> the byte streams of the three ports, and the truth rows.
 
 A :class:`WorldSource` is a source for the ``compass sim`` runner (``sim/source.py``): it yields
 ``SimEvent(t_ns, port, data)`` in time order, where ``t_ns`` is when the host would read the
@@ -12,8 +12,8 @@ bytes (device timing + transport latency), ``port`` one of
   stores;
 * ``gnss_a`` / ``gnss_b``: what the receiver type's simulated device sends
   (``SimulatedReceiver`` of its driver, ``drivers.gnss.RECEIVERS``: e.g. u-blox RXM-RAWX +
-  NAV-PVT each epoch and RXM-SFRBX subframes as they complete on the air, Ashtech PBN + MCA
-  each epoch and SNV), serialised at the port's baud rate;
+  NAV-PVT each epoch and RXM-SFRBX of every system flown as its message pieces complete on the
+  air, Ashtech PBN + MCA each epoch and SNV of GPS), serialised at the port's baud rate;
 
 and ``truth`` rows (``sim/truth.py``). Generation runs in blocks of :data:`BLOCK_S` seconds
 with every random process continued across blocks, so a run of any length (0 = forever)
@@ -26,7 +26,6 @@ simulated device, whose answers (ACK/NAK, polled ephemerides; ``drivers.gnss.ubx
 
 from __future__ import annotations
 
-import dataclasses
 import heapq
 import math
 from pathlib import Path
@@ -36,7 +35,7 @@ import can
 import numpy as np
 
 from core.wmm import local_field
-from drivers.gnss import receiver_driver
+from drivers.gnss import beidou_d1d2, galileo_inav, receiver_driver
 from drivers.gnss.simulated import SimulatedEpoch
 from drivers.imu.bridge import encode_frame
 from drivers.imu.can_bridge import CAN_EFF_FLAG, CAN_EFF_MASK, RECORD, RECORD_LEN, can_id, encode_payload, encode_record
@@ -78,17 +77,21 @@ def build_trajectory(sc: Scenario) -> Trajectory:
 
 
 def broadcast_ephemerides(ephs, week: int, tow_s: float):
-    """Each GPS ephemeris as a receiver decodes it from the air (values on the LNAV LSB grid),
-    so the simulated orbits are exactly the ones the daemon will compute from SFRBX or SNV. The
-    other systems' ephemerides are used as the navigation file gives them (their broadcast grids
-    come with their SFRBX encoders, drivers/gnss/ubx)."""
+    """Each ephemeris as a receiver decodes it from the air (values on the LSB grid of its
+    message: GPS/QZSS LNAV, Galileo I/NAV, BeiDou D1/D2), so the simulated orbits are exactly the
+    ones the daemon will compute from SFRBX or SNV."""
     out = []
     for e in ephs:
-        if e.system != "G":
+        if e.system in "GJ":
+            wk = transmission_week(e.week, e.toe_s, tow_s)
+            out.append(ephemeris_from_subframes(*subframes_from_ephemeris(e, wk), e.prn, tow_s, ref_week=wk,
+                                                system=e.system))
+        elif e.system == "E":
+            out.append(galileo_inav.broadcast(e, tow_s))
+        elif e.system == "C":
+            out.append(beidou_d1d2.broadcast(e, int(tow_s - 14.0) // 30 * 30 % 604800))
+        else:
             out.append(e)
-            continue
-        wk = transmission_week(e.week, e.toe_s, tow_s)
-        out.append(ephemeris_from_subframes(*subframes_from_ephemeris(e, wk), e.prn, tow_s, ref_week=wk))
     return out
 
 
@@ -101,9 +104,8 @@ class _Sky:
     def gps_time(self, t_s: float) -> tuple[int, float]:
         return gps_time_add(self.week0, self.tow0, t_s)
 
-    def ephemeris(self, prn: int, week: int, tow_s: float):
-        """The GPS satellite ``prn``'s (the simulated receivers' interface names GPS PRNs)."""
-        return self.con.ephemeris(f"G{prn:02d}", week, tow_s) if self.con is not None else None
+    def ephemeris(self, sv: str, week: int, tow_s: float):
+        return self.con.ephemeris(sv, week, tow_s) if self.con is not None else None
 
 
 def simulated_receivers(sc: Scenario, sky) -> dict[str, object]:
@@ -140,22 +142,6 @@ class WorldSource:
         # the devices that answer before a run has begun (they track no satellite yet)
         self._idle_receivers = simulated_receivers(sc, _Sky(None, *sc.scenario.start_week_tow()))
         self._now_s = 0.0                         # scenario time of the latest event yielded
-        # In-memory users (analysis.ttff) set this to receive the systems the byte streams do not
-        # carry yet (module note above _gps_only): the simulated epochs, by receiver and time tag.
-        self.keep_epochs = False
-
-    # ---- in-memory access to what the byte streams leave out ----
-    def simulated_epoch(self, receiver: str, week: int, tow_s: float):
-        """The simulated epoch (every system flown) of ``receiver`` with this time tag, once
-        (None if not kept or already taken); requires ``keep_epochs``."""
-        if self._gen is None:
-            return None
-        return self._gen.kept.pop((receiver, week, round(tow_s * 1000.0)), None)
-
-    def ephemerides(self) -> list:
-        """The ephemerides of every system flown (those of the other systems than GPS have no
-        byte stream yet: an in-memory user hands them on itself)."""
-        return list(self._gen.con.ephemerides) if self._gen is not None else []
 
     # ---- runner interface ----
     def on_input(self, port: str, data: bytes) -> None:
@@ -170,7 +156,6 @@ class WorldSource:
     def events(self, t0_ns: int, duration_s: float | None = None) -> Iterator[SimEvent]:
         duration = self.duration_s if duration_s is None else duration_s
         gen = self._gen = _Generator(self.sc, self.scenario_dir, t0_ns)
-        gen.kept = {} if self.keep_epochs else None
         heap: list = []
         seq = 0
         block = 0
@@ -239,7 +224,6 @@ class _Generator:
         # ---- GNSS ports ----
         self.rx_ports = {r: _Port(f"gnss_{r}", getattr(sc.gnss, r).baudrate) for r in "ab"}
         self.receivers = simulated_receivers(sc, _Sky(self.con, self.week0, self.tow0))
-        self.kept: dict | None = None            # WorldSource.keep_epochs: (receiver, week, tow ms) -> GnssEpoch
         self.gnss_pending: list[tuple[float, int, str, bytes]] = []
         self.n_msg = 0
         # GNSS messages of later blocks are ready no earlier than the block end plus this margin
@@ -355,11 +339,8 @@ class _Generator:
             out.append(SimEvent(self._ns(eo.truth.t_s), TRUTH,
                                 truth_rows.encode_row(truth_rows.epoch_row(self._ns(eo.truth.t_s), eo.truth))))
             for r in "ab":
-                if self.kept is not None:
-                    ep = eo.epochs[r]
-                    self.kept[(r, ep.gps_week, round(ep.tow_s * 1000.0))] = ep
-                e = SimulatedEpoch(eo.truth.t_s, eo.truth.index / p.rate_hz, eo.t_out_s[r], _gps_only(eo.epochs[r]),
-                                   eo.positions[r], _gps_prns(eo.el_az_deg[r]), _gps_prns(eo.half_sub[r]))
+                e = SimulatedEpoch(eo.truth.t_s, eo.truth.index / p.rate_hz, eo.t_out_s[r], eo.epochs[r],
+                                   eo.positions[r], eo.el_az_deg[r], eo.half_sub[r])
                 for data in self.receivers[r].epoch_messages(e):
                     pending.append((e.t_ready_s, len(pending), r, data))
         for r in "ab":
@@ -378,22 +359,6 @@ class _Generator:
             out.append(SimEvent(self._ns(self.rx_ports[r].send(t_ready, data)), f"gnss_{r}", data))
             n += 1
         del self.gnss_pending[:n]
-
-
-# The simulated receivers (drivers.gnss.simulated) put GPS on the wire and name satellites by GPS
-# PRN; the encoders of Galileo, BeiDou and QZSS RAWX/SFRBX are the drivers' part. Until they are
-# there, the other systems' observations reach the daemon only in memory (analysis.ttff).
-
-def _gps_only(ep):
-    """The GPS part of a simulated epoch (what the receivers' byte streams carry)."""
-    if all(s.system == "G" for s in ep.sats):
-        return ep
-    return dataclasses.replace(ep, sats=tuple(s for s in ep.sats if s.system == "G"))
-
-
-def _gps_prns(by_sv: dict) -> dict:
-    """{"G05": x, "E11": y} -> {5: x}: a per-satellite table of the GPS satellites by PRN."""
-    return {int(sv[1:]): v for sv, v in by_sv.items() if sv[0] == "G"}
 
 
 def send_can_records(bus, data: bytes) -> int:

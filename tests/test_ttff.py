@@ -115,10 +115,10 @@ def test_recording_with_its_truth_file(tmp_path, capsys):
 
 
 def test_simulated_scenario_with_every_system():
-    """A paper scenario flown with GPS, Galileo, BeiDou and QZSS, in memory: the byte streams
-    carry GPS, the other systems join the parsed epochs from the simulation (until their
-    encoders exist), their ephemerides with the first GPS one; every DD epoch has all four
-    systems, the truth judges every fix, and no accepted fix is wrong."""
+    """A paper scenario flown with GPS, Galileo, BeiDou and QZSS, in memory: the simulated
+    u-blox byte streams carry every system (RAWX, and SFRBX through the drivers' encoders);
+    every DD epoch has all four systems, the truth judges every fix, and no accepted fix is
+    wrong."""
     systems = ("gps", "galileo", "beidou", "qzss")
     exp = ttff.load_scenario(REPO / "sim" / "scenarios" / "paper-static.toml",
                              ttff._config_with(str(REPO / "config" / "sim.toml"), {"systems": systems}),

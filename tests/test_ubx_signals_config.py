@@ -128,7 +128,7 @@ def test_u_blox_8_cfg_gnss_blocks():
     assert st["state"] == "ok" and st["generation"] == "8" and st["signals"] == "ok"
     assert [s["msg"] for s in st["steps"]][-1] == "CFG-GNSS"
     gnss = next(c for c in rx.commands if c[2:4] == b"\x06\x3e")
-    assert rx.commands.index(gnss) < rx.commands.index(ubx.aid_eph_poll())
+    assert rx.commands.index(gnss) > rx.commands.index(ubx.aid_eph_poll())     # the poll first
     b = _blocks(gnss)
     assert {k: v[0] for k, v in b.items()} == {0: 1, 1: 1, 2: 1, 3: 1, 4: 0, 5: 1, 6: 0}   # 3 major: no GLONASS
     assert all(v[1] == 0x01 and 0 <= v[2] <= v[3] for v in b.values())

@@ -202,14 +202,13 @@ def ephemeris_from_words(words: dict[int, dict[str, int]], prn: int, t_rx_ns: in
 def words_from_ephemeris(eph: KeplerEphemeris, tow_s: float) -> dict[int, dict[str, int]]:
     """Raw words 1-5 of ``eph`` for a word 5 sent at GPS (= GST) time of week ``tow_s``
     (values rounded to the broadcast LSB; ValueError if out of range). The week in word 5 is the
-    transmission week: the toe week, moved by one when toe and ``tow_s`` straddle a week end."""
+    transmission week: the toe week, moved by one when toe and ``tow_s`` straddle a week end.
+    I/NAV carries the E1-B and E5b health bits only: the E5a ones (F/NAV's) are dropped."""
     def q(value: float, lsb: float) -> int:
         return int(round(value / lsb))
 
     if eph.iode != eph.iodc:
         raise ValueError(f"Galileo IODnav: iode {eph.iode} != iodc {eph.iodc}")
-    if eph.health & ~0b111000111:
-        raise ValueError(f"Galileo health 0x{eph.health:x} has bits outside E1-B/E5b (I/NAV)")
     sc = PI_GPS
     toe_s = eph.toe_s
     wn_toe = eph.week - GST_WEEK_OFFSET

@@ -6,7 +6,8 @@ commands the daemon writes to it. That part lives with the driver, in its
 ``SimulatedReceiver``, built as ``SimulatedReceiver(options, sky, ephemeris_at_start)`` with
 
 * ``options``: the driver's ``SimulatedOptions`` (its own keys of the scenario's ``[gnss.x]``);
-* ``sky``: a :class:`Sky`, the simulator's broadcast ephemerides and GPS time;
+* ``sky``: a :class:`Sky`, the simulator's broadcast ephemerides (by satellite, every system
+  flown) and GPS time;
 * ``ephemeris_at_start``: whether the device behaves as if it had been tracking before the
   start (a receiver that sends its decoded ephemerides only as they are broadcast sends those
   of the frame before the start at once; ``[gnss] ephemeris_at_start`` of the scenario).
@@ -39,8 +40,9 @@ class Sky(Protocol):
         """GPS week and time of week at scenario time ``t_s``."""
         ...
 
-    def ephemeris(self, prn: int, week: int, tow_s: float) -> KeplerEphemeris | None:
-        """The ephemeris satellite ``prn`` broadcasts at that time (None: not in the sky)."""
+    def ephemeris(self, sv: str, week: int, tow_s: float) -> KeplerEphemeris | None:
+        """The ephemeris satellite ``sv`` ("G05", "E11") broadcasts at that time, on its message's
+        LSB grid (None: not in the sky)."""
         ...
 
 
@@ -51,7 +53,7 @@ class SimulatedEpoch:
     t_s: float                                        # scenario time of the epoch (receiver a's sampling instant)
     t_tag_s: float                                    # scenario time of the epoch's time tag
     t_ready_s: float                                  # scenario time the receiver starts sending it
-    epoch: GnssEpoch                                  # the observables (t_rx_ns = 0)
+    epoch: GnssEpoch                                  # the observables of every system flown (t_rx_ns = 0)
     position: ReceiverPosition                        # the receiver's own position solution
-    el_az_deg: dict[int, tuple[float, float]]         # tracked satellites: elevation, azimuth
-    sub_half_cycle: dict[int, bool]                   # per PRN: a half cycle was subtracted from the phase
+    el_az_deg: dict[str, tuple[float, float]]         # tracked satellites ("G05"): elevation, azimuth
+    sub_half_cycle: dict[str, bool]                   # per satellite: a half cycle was subtracted from the phase

@@ -1,13 +1,15 @@
 """A simulated Ashtech / Magellan receiver (``drivers.gnss.simulated`` says what it is given).
 
-On the wire: each epoch PBN and one MCA per tracked satellite; an SNV per tracked satellite
-when it is first tracked and every 30 s after. ``$PASHS`` commands are answered with
+On the wire: each epoch PBN and one MCA per tracked GPS satellite; an SNV per tracked GPS
+satellite when it is first tracked and every 30 s after (the AC12 is a GPS L1 C/A receiver: the
+other systems of a scenario are not on its wire). ``$PASHS`` commands are answered with
 ``$PASHR,ACK``.
 """
 
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass
 
 from drivers.gnss.ashtech.messages import (encode_mca, encode_pbn, encode_snv, mca_records_from_epoch,
@@ -43,11 +45,15 @@ class SimulatedReceiver:
         return out
 
     def epoch_messages(self, e: SimulatedEpoch) -> list[bytes]:
-        for prn in e.el_az_deg:                  # a newly tracked satellite's SNV comes at once
+        gps = {int(sv[1:]): v for sv, v in e.el_az_deg.items() if sv[0] == "G"}
+        for prn in gps:                          # a newly tracked satellite's SNV comes at once
             self._snv_next.setdefault(prn, e.t_tag_s)
-        self._tracked = e.el_az_deg
+        self._tracked = gps
+        epoch = e.epoch
+        if any(s.system != "G" for s in epoch.sats):
+            epoch = dataclasses.replace(epoch, sats=tuple(s for s in epoch.sats if s.system == "G"))
         return [encode_pbn(pbn_from_position(e.position))] + \
-            [encode_mca(m) for m in mca_records_from_epoch(e.epoch, e.el_az_deg)]
+            [encode_mca(m) for m in mca_records_from_epoch(epoch, gps)]
 
     def navigation_messages(self, t0_s: float, t1_s: float) -> list[tuple[float, bytes]]:
         out = []
@@ -55,7 +61,7 @@ class SimulatedReceiver:
             t_due = self._snv_next[prn]
             while t_due < t1_s:
                 week, tow = self.sky.gps_time(t_due)
-                eph = self.sky.ephemeris(prn, week, tow)
+                eph = self.sky.ephemeris(f"G{prn:02d}", week, tow)
                 if eph is not None:
                     out.append((t_due, encode_snv(snv_from_ephemeris(eph, math.floor(tow)))))
                 t_due += SNV_PERIOD_S

@@ -40,7 +40,7 @@ signal configuration alone). After the message set is acknowledged:
   only with GPS), SBAS as by default, IMES off, and GLONASS only while fewer than three of GPS,
   Galileo and BeiDou are configured (an M8 tracks at most three major GNSS at once); the L1
   signal of each (sigCfgMask 0x01) and the channel reservations of the M8 default configuration
-  (:data:`M8_CHANNELS`).
+  (:data:`M8_CHANNELS`); it follows the AID-EPH poll, which a cold start waits for.
 
 Either way a refused or unanswered signal step does not fail the configuration (the receiver
 goes on with the signals it had): the status says ``signals`` = "ok", "nak" or "timeout" (None
@@ -194,8 +194,8 @@ def run_configuration(write: Callable[[bytes], Any], replies: ReplyQueue, *, gen
         if not run(name, command):
             return {"state": "failed", "generation": None, "steps": steps,
                     "error": f"{name}: {steps[-1]['result']}", "signals": None}
-    sig = signals([("CFG-GNSS", cfg_gnss_command(systems))] if systems else [])
-    if poll_ephemerides:
+    if poll_ephemerides:                        # before the signals: the cold start waits on it
         write(aid_eph_poll())
+    sig = signals([("CFG-GNSS", cfg_gnss_command(systems))] if systems else [])
     return {"state": "ok", "generation": "8", "steps": steps, "error": "", "aid_eph_poll": poll_ephemerides,
             "signals": sig}
