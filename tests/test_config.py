@@ -71,7 +71,9 @@ def test_receiver_configuration_options_reach_the_driver_hook():
     assert cfg.gnss["b"].configure_options() == {"port": "B", "timeout_s": 1.0, "retries": 2}
     from service.pipeline import Pipeline
     spec = Pipeline(cfg).ports["gnss_a"]
-    assert spec.on_open.keywords == {"generation": "9", "ports": ("UART2",), "timeout_s": 1.0, "retries": 4}
+    assert spec.on_open.keywords == {"generation": "9", "ports": ("UART2",), "timeout_s": 1.0, "retries": 4,
+                                     "systems": ("G", "E", "C", "J")}      # [gnss_dd] systems, default all four
+    assert "systems" not in Pipeline(cfg).ports["gnss_b"].on_open.keywords   # Ashtech stays GPS only
 
 
 @pytest.mark.parametrize("rx, key", [
