@@ -20,6 +20,8 @@ BENCHES: dict[str, str] = {
     "imu": "analysis.bench_imu",
     "attitude": "analysis.bench_attitude",
     "fixer": "analysis.bench_fixer",
+    "daemon": "analysis.bench_daemon",
+    "latency": "analysis.bench_latency",
 }
 
 

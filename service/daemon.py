@@ -242,10 +242,11 @@ class Daemon:
                     stats.record(p.steps - steps0, now - p.batch_first_t_ns)
                 self.persist.tick(now * 1e-9)
                 changed = alarms.update(self._alarms_wanted(now, streams), now, p.gps_minus_mono_ns)
-                if changed or now >= next_status:
-                    if now >= next_status:
+                periodic = now >= next_status
+                if changed or periodic:
+                    if periodic:
                         next_status += period_ns * max(1, (now - next_status) // period_ns + 1)
-                    pubs.status(self._status(now, start_ns, stats, streams, alarms))
+                    pubs.status(self._status(now, start_ns, stats, streams, alarms, periodic))
                     if out is not None:
                         out.flush()
                 if self.recorder is not None and now >= next_flush:
@@ -269,9 +270,10 @@ class Daemon:
             wanted |= h.alarms()
         return wanted
 
-    def _status(self, now: int, start_ns: int, stats: LoopStats, streams: dict, alarms: Alarms) -> dict:
+    def _status(self, now: int, start_ns: int, stats: LoopStats, streams: dict, alarms: Alarms,
+                periodic: bool = True) -> dict:
         status = build_status(now, start_ns, self.cfg.device_id, self.readers, self.pipeline, stats,
-                              streams, alarms, self.recorder)
+                              streams, alarms, self.recorder, periodic)
         status["state"] = self.persist.status()
         if self.fixer is not None:
             est = self.pipeline.estimator

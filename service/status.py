@@ -27,12 +27,15 @@ class LoopStats:
         if lag_ns > self.worst_lag_total_ns:
             self.worst_lag_total_ns = lag_ns
 
-    def snapshot(self, now_ns: int) -> dict:
+    def snapshot(self, now_ns: int, reset: bool = True) -> dict:
+        """Rate and worst lag since the last reset (the periodic status resets; one published
+        at once for an alarm does not, so its figures cover the period so far)."""
         dt = (now_ns - self._t_last) * 1e-9
         rate = (self.steps - self._steps_last) / dt if dt > 0 else 0.0
         out = {"rate_hz": round(rate, 2), "worst_lag_ms": round(self.worst_lag_ns * 1e-6, 3),
                "worst_lag_ms_total": round(self.worst_lag_total_ns * 1e-6, 3), "steps": self.steps}
-        self._t_last, self._steps_last, self.worst_lag_ns = now_ns, self.steps, 0
+        if reset:
+            self._t_last, self._steps_last, self.worst_lag_ns = now_ns, self.steps, 0
         return out
 
 
@@ -59,10 +62,10 @@ def port_counters(readers: dict, pipeline) -> dict:
 
 
 def build_status(now_ns: int, start_ns: int, device_id: str, readers: dict, pipeline,
-                 loop: LoopStats, streams: dict, alarms, recorder=None) -> dict:
+                 loop: LoopStats, streams: dict, alarms, recorder=None, periodic: bool = True) -> dict:
     c = pipeline.counters
     return status_payload(now_ns, pipeline.gps_minus_mono_ns, now_ns - start_ns, device_id,
                           port_counters(readers, pipeline), streams, alarms,
-                          {**loop.snapshot(now_ns), "late_gnss": c["late_gnss"], "late_gyro": c["late_gyro"],
+                          {**loop.snapshot(now_ns, reset=periodic), "late_gnss": c["late_gnss"], "late_gyro": c["late_gyro"],
                            "gnss_without_gyro": c["gnss_without_gyro"], "ring_lost": pipeline.gyro.lost},
                           dict(recorder.counters) if recorder is not None else None)

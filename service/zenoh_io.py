@@ -2,7 +2,7 @@
 
 The session is configured explicitly, never from zenoh's defaults (which listen on all
 interfaces and scout by multicast): peer or client mode from the configuration, multicast
-scouting and gossip off, listen and connect only on the configured endpoints
+scouting and gossip off, shared memory off, listen and connect only on the configured endpoints
 (``tcp/127.0.0.1:<port>`` by default; ``service.config`` refuses others unless
 ``allow_non_loopback``). Keys and payloads (``service.payloads``): docs/protocol.md.
 """
@@ -26,7 +26,10 @@ def session_config(mode: str = "peer", listen: list[str] | None = None,
     cfg = {"mode": mode,
            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
            "listen": {"endpoints": list(listen or [])},
-           "connect": {"endpoints": list(connect or [])}}
+           "connect": {"endpoints": list(connect or [])},
+           # payloads are small JSON texts: no shared-memory segment (16 MB mapped per process once
+           # a local peer negotiates it, half of it locked: measured in the daemon's smaps)
+           "transport": {"shared_memory": {"enabled": False}}}
     conf = zenoh.Config.from_json5(json.dumps(cfg))
     if conf.get_json("scouting/multicast/enabled") != "false":     # never trust a default here
         raise RuntimeError("zenoh config: multicast scouting could not be disabled")

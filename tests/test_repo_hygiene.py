@@ -63,6 +63,7 @@ def test_zenoh_session_config_is_loopback_without_scouting():
     conf = session_config("peer", listen=["tcp/127.0.0.1:17999"], connect=[])
     assert conf.get_json("scouting/multicast/enabled") == "false"
     assert conf.get_json("listen/endpoints") == '["tcp/127.0.0.1:17999"]'
+    assert conf.get_json("transport/shared_memory/enabled") == "false"
 
 
 def test_checksum_lines_keep_their_marker():

@@ -10,6 +10,7 @@ import pytest
 
 from service.health import (IMU_LOST_S, IMU_SILENT_S, Alarms, StreamHealth, epoch_interval_s,
                             gnss_thresholds_s)
+from service.status import LoopStats
 
 S = 1_000_000_000
 
@@ -75,3 +76,18 @@ def test_alarms_raise_and_clear_once_with_their_times():
     assert a.active == {}
     a.update({"x"}, 5 * S, None)
     assert len(a.events) == 4 and a.events[-1].alarm == "x"                  # the last N kept
+
+
+def test_an_alarm_status_does_not_cut_the_loop_period():
+    """The status sent at once for an alarm reports the period so far and leaves it running: the
+    next periodic status still covers the whole period (rate and worst lag)."""
+    loop = LoopStats(0)
+    loop.record(100, 3_000_000)
+    early = loop.snapshot(S // 2, reset=False)                   # an alarm half-way
+    assert early["rate_hz"] == 200.0 and early["worst_lag_ms"] == 3.0
+    loop.record(165, 1_000_000)
+    full = loop.snapshot(S)                                      # the periodic one
+    assert full["rate_hz"] == 265.0 and full["worst_lag_ms"] == 3.0 and full["steps"] == 265
+    loop.record(10, 500_000)
+    after = loop.snapshot(2 * S)
+    assert after["rate_hz"] == 10.0 and after["worst_lag_ms"] == 0.5 and after["worst_lag_ms_total"] == 3.0
