@@ -22,6 +22,7 @@ BENCHES: dict[str, str] = {
     "fixer": "analysis.bench_fixer",
     "daemon": "analysis.bench_daemon",
     "latency": "analysis.bench_latency",
+    "sim": "analysis.bench_sim",
 }
 
 

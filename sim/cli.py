@@ -2,14 +2,19 @@
 
 Real time: one pty pair per port of the scenario, slave paths printed (``port NAME PATH
 [LINK]``) and linked where the scenario says, then ``ready``; bytes are written when their
-time comes; SIGTERM/SIGINT stop it with status 0. ``--record DIR`` instead writes the same
-bytes as a recording (``drivers.recording``) at full speed, timed from a fixed origin, so the
-same scenario always gives the same recording.
+time comes (``sim.pacing``: the source generates ahead in a thread, the writer sleeps until
+each event's time; its lateness is printed at exit, ``sim pacing: ...`` on stderr, and with
+``--pacing-json FILE`` written there); a ``port_unplugged`` fault removes the port's pty and
+link and makes a new pty at the same link when it ends; SIGTERM/SIGINT stop it with status 0.
+``--record DIR`` instead writes the same bytes as a recording (``drivers.recording``) at full
+speed, timed from a fixed origin, so the same scenario always gives the same recording (an
+unplugged port has no bytes in its interval).
 """
 
 from __future__ import annotations
 
 import importlib
+import json
 import signal
 import sys
 import time
@@ -18,7 +23,8 @@ from pathlib import Path
 
 from drivers.recording import RecordingWriter
 from service.config import ConfigError
-from sim.ports import open_ports
+from sim.pacing import Pacer, ProcessProducer
+from sim.ports import PtyPort, open_ports
 from sim.source import TRUTH
 
 # scenario ``source = NAME`` -> module with from_scenario(data, file)
@@ -26,6 +32,7 @@ SOURCES = {"yaw_profile": "sim.yaw_profile", "world": "sim.world"}
 
 RECORD_T0_NS = 1_000_000_000_000        # time origin of --record runs (deterministic)
 INPUT_POLL_NS = 100_000_000
+START_LEAD_NS = 1_000_000_000
 
 
 def add_arguments(p):
@@ -34,6 +41,8 @@ def add_arguments(p):
     p.add_argument("--record", metavar="DIR", help="write a recording to DIR at full speed instead")
     p.add_argument("--duration", type=float, help="seconds to run (0 = forever); default: the scenario's")
     p.add_argument("--truth", help="truth file path (default: the scenario's [truth] path)")
+    p.add_argument("--pacing-json", metavar="FILE",
+                   help="live runs: write the writer's pacing (lateness of its writes) to FILE at exit")
 
 
 def load_source(path: str, overrides: dict | None = None):
@@ -75,7 +84,7 @@ def main(args) -> int:
                 print("compass sim: --record needs a finite --duration", file=sys.stderr)
                 return 2
             return _record(src, args.record, duration, truth)
-        return _realtime(src, duration, truth)
+        return _realtime(src, args.scenario, duration, truth, args.pacing_json)
     finally:
         if truth is not None:
             truth.close()
@@ -94,8 +103,7 @@ def _record(src, directory, duration, truth) -> int:
     return 0
 
 
-def _realtime(src, duration, truth) -> int:
-
+def _realtime(src, path, duration, truth, pacing_json=None) -> int:
     stop = []
 
     def on_signal(signum, frame):
@@ -103,35 +111,62 @@ def _realtime(src, duration, truth) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    ports = open_ports(src.ports)
+    # the generator runs in a child process that loads the same file and builds its models
+    producer = ProcessProducer(load_source, path, duration)
+    producer.start()
+    links = dict(src.ports)
+    ports = open_ports(links)
+    pacer = Pacer(producer)
     try:
         for name, port in ports.items():
             print(f"port {name} {port.path}" + (f" {port.link}" if port.link else ""))
         if truth is not None:
             print(f"truth {truth.name}")
         print("ready", flush=True)
-        t0 = time.monotonic_ns() + 20_000_000
-        next_poll = t0
-        for ev in src.events(t0, duration):
-            wait_ns = ev.t_ns - time.monotonic_ns()
-            if wait_ns > 0:
-                time.sleep(wait_ns * 1e-9)
-            if stop:
-                break
+        # the first block is generated after t0: give the writer that much of a start
+        t0 = time.monotonic_ns() + START_LEAD_NS
+        producer.begin(t0)
+        for name, t_start_s, t_end_s in getattr(src, "unplugged", lambda: [])():
+            if name in ports:
+                pacer.schedule_control(t0 + round(t_start_s * 1e9), ("unplug", name))
+                pacer.schedule_control(t0 + round(t_end_s * 1e9), ("replug", name))
+
+        def deliver(ev):
             if ev.port == TRUTH:
                 if truth is not None:
                     truth.write(ev.data)
                     truth.flush()
-            else:
+            elif ports.get(ev.port) is not None:
                 ports[ev.port].write(ev.data)
-            if ev.t_ns >= next_poll:
-                next_poll = ev.t_ns + INPUT_POLL_NS
-                for name, port in ports.items():
-                    data = port.read_input()
-                    if data:
-                        src.on_input(name, data)
+
+        def control(t_ns, action):
+            verb, name = action
+            if verb == "unplug" and ports[name] is not None:
+                ports[name].close()
+                ports[name] = None
+                print(f"sim {name}: unplugged", file=sys.stderr, flush=True)
+            elif verb == "replug" and ports[name] is None:
+                ports[name] = PtyPort(name, links[name])
+                print(f"sim {name}: plugged in again at {ports[name].path}", file=sys.stderr, flush=True)
+
+        def poll(t_ns):
+            out = []
+            for name, port in ports.items():
+                data = port.read_input() if port is not None else b""
+                if data:
+                    out.append((name, data))
+            return out
+
+        pacer.run(deliver, control, poll, INPUT_POLL_NS, should_stop=lambda: bool(stop))
     finally:
+        producer.close()
+        summary = {**pacer.lateness.summary(), "starved": pacer.starved}
         for name, port in ports.items():
-            print(f"sim {name}: {port.counters}", file=sys.stderr)
-            port.close()
+            if port is not None:
+                print(f"sim {name}: {port.counters}", file=sys.stderr)
+                port.close()
+        print("sim pacing: " + " ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
+                                        for k, v in summary.items()), file=sys.stderr)
+        if pacing_json:
+            Path(pacing_json).write_text(json.dumps(summary) + "\n")
     return 0

@@ -321,8 +321,11 @@ class GnssSimulator:
 
     def __init__(self, p: GnssParams, constellation: Constellation, trajectory: Trajectory,
                  site_llh: tuple[float, float, float], start_week: int, start_tow_s: float,
-                 seed: int, duration_s: float):
+                 seed: int, duration_s: float, resets=()):
         self.p = p
+        # receiver resets (sim/faults.py receiver_reset): (receiver, t_start_s, t_end_s, half_unresolved_s)
+        self.resets = tuple(resets)
+        self.in_reset = {"a": False, "b": False}
         self.con = constellation
         self.traj = trajectory
         self.lat, self.lon, self.h = site_llh
@@ -428,6 +431,13 @@ class GnssSimulator:
             x_ant, v_ant, _ = self.antenna_state(r, t_r)
             w_r, tow_r = gps_time_add(self.week0, self.tow0, t_r)
             outage = self._outage(r, t_r)
+            # a reset: nothing tracked in its interval; at the first epoch after it every visible
+            # satellite again at once, with new locks whose half cycle is unresolved for a while
+            resetting = next((ev for ev in self.resets if ev[0] == r and ev[1] <= t_r < ev[2]), None)
+            reacquire = next((ev for ev in self.resets if ev[0] == r and ev[2] <= t_r), None) \
+                if self.in_reset[r] and resetting is None else None
+            self.in_reset[r] = resetting is not None
+            outage = outage or resetting is not None
             sats: list[SatObservation] = []
             subs: dict[str, bool] = {}
             geo_deg: dict[str, tuple[float, float]] = {}
@@ -457,7 +467,7 @@ class GnssSimulator:
                     locks.pop(sv, None)
                     since.pop(sv, None)
                     continue
-                since.setdefault(sv, -math.inf if self.first else t_r)
+                since.setdefault(sv, -math.inf if self.first or reacquire is not None else t_r)
                 if t_r - since[sv] < p.acquisition_s:
                     continue
                 s_el = max(math.sin(el), 0.05)
@@ -492,6 +502,8 @@ class GnssSimulator:
                 if lock is None:
                     lock = locks[sv] = self._new_lock(t_r, pr, phase_wo_n, self.first, lam, eph.system)
                     slip = not self.first
+                    if reacquire is not None:
+                        lock.half_until_s = max(lock.half_until_s, t_r + reacquire[3])
                 else:
                     for ev in p.slips:
                         if ev.receiver == r and ev.sv == sv and self.t_prev[r] < ev.t_s <= t_r:

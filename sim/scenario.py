@@ -20,6 +20,7 @@ units and defaults is in docs/simulator.md; the parameter classes live next to t
     [imu]                      transport, setup, [imu.bridge], [imu.gyro], [imu.accel], [imu.mag]
     [ports]                    port name -> symlink path of its pty (imu, gnss_a, gnss_b)
     [truth]                    path, rate_hz
+    [[faults]]                 kind, target, t_start_s, t_end_s and the kind's keys (sim/faults.py)
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from typing import Literal
 from core.params import check
 from service.config import build
 from sim.constellation import Obstruction
+from sim.faults import Fault, check_scenario
 from sim.gnss import GnssParams
 from sim.sensors import AccelParams, BridgeClockParams, GyroParams, MagParams
 from sim.trajectory import AXES
@@ -182,12 +184,15 @@ class Scenario:
     ports: dict[str, str] = field(default_factory=lambda: {
         "imu": "run/sim/imu", "gnss_a": "run/sim/gnss_a", "gnss_b": "run/sim/gnss_b"})
     truth: TruthConfig = field(default_factory=TruthConfig)
+    faults: tuple[Fault, ...] = ()
 
     def __post_init__(self):
         check(all(k in PORT_NAMES for k in self.ports), "ports",
               "port names among " + ", ".join(PORT_NAMES))
         for m in self.trajectory.moves:
             check(m.axis in AXES, "trajectory.moves", "axis yaw, pitch or roll")
+        check_scenario(self.faults, self.imu.transport, {"a": self.gnss.a.type, "b": self.gnss.b.type},
+                       self.imu.gyro.options.full_scale)
 
 
 def load_scenario(data: dict, file: str = "<dict>") -> Scenario:

@@ -367,7 +367,62 @@ def mag_distort(p: MagParams, h_body_ut: np.ndarray) -> np.ndarray:
 def tick_times(k: np.ndarray, rate_hz: float, clock_ppm: float, t_us0: int):
     """True times (s) and u32 MCU stamps of bridge ticks ``k``: tick k is taken at MCU time
     k / rate, and the MCU clock runs ``clock_ppm`` fast, so its true time is shorter by that."""
-    mcu_s = k / rate_hz
+    return mcu_times(k / rate_hz, clock_ppm, t_us0)
+
+
+def mcu_times(mcu_s: np.ndarray, clock_ppm: float, t_us0: int):
+    """True times (s) and u32 MCU stamps of samples taken at MCU times ``mcu_s``."""
     t_true = mcu_s / (1.0 + clock_ppm * 1e-6)
     t_us = (t_us0 + np.round(mcu_s * 1e6).astype(np.int64)) % (2 ** 32)
     return t_true, t_us
+
+
+class BridgeTicks:
+    """The bridge's sample ticks, block by block: tick k at MCU time k / ``rate_hz`` (a truth
+    row on every ``truth_every``-th), except inside the true-time intervals of ``changes``
+    [(t_start_s, t_end_s, rate_hz)], where it samples at that other rate from the interval's
+    start (a truth row on every ``round(rate / truth_rate_hz)``-th of those ticks)."""
+
+    def __init__(self, rate_hz: float, clock_ppm: float, t_us0: int, truth_every: int,
+                 changes=(), truth_rate_hz: float = 10.0):
+        self.rate, self.clock_ppm, self.t_us0 = rate_hz, clock_ppm, t_us0
+        self.scale = 1.0 + clock_ppm * 1e-6
+        self.truth_every = truth_every
+        self.changes = tuple(changes)
+        self.truth_every_changed = [max(1, int(round(r / truth_rate_hz))) for _, _, r in self.changes]
+        self.k_next = 0
+        self.j_next = [0] * len(self.changes)
+
+    def block(self, t1_s: float, last: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The ticks before ``t1_s`` (up to and including it when ``last``) not given yet:
+        true times, MCU stamps, and whether each carries a truth row."""
+        k_end = int(math.floor(t1_s * self.rate * self.scale))
+        if not last and k_end / self.rate / self.scale >= t1_s:
+            k_end -= 1
+        k = np.arange(self.k_next, k_end + 1)
+        self.k_next = k_end + 1
+        t, t_us = tick_times(k, self.rate, self.clock_ppm, self.t_us0)
+        truth = k % self.truth_every == 0
+        if not self.changes:
+            return t, t_us, truth
+        keep = np.ones(k.size, bool)
+        parts = []
+        for n, (ts, te, rate) in enumerate(self.changes):
+            keep &= ~((t >= ts) & (t < te))
+            # ticks j at MCU time ts_mcu + j / rate with true time in [ts, min(te, t1)) (t1 included when last)
+            stop = min(te, t1_s)
+            j_end = math.ceil((stop - ts) * rate * self.scale) - 1
+            if last and stop == t1_s and t1_s < te and (j_end + 1) / rate / self.scale + ts <= t1_s:
+                j_end += 1
+            j = np.arange(self.j_next[n], j_end + 1)
+            if j.size:
+                self.j_next[n] = j_end + 1
+                tj, tj_us = mcu_times(ts * self.scale + j / rate, self.clock_ppm, self.t_us0)
+                parts.append((tj, tj_us, j % self.truth_every_changed[n] == 0))
+        if not parts:
+            return t[keep], t_us[keep], truth[keep]
+        t = np.concatenate([t[keep]] + [p[0] for p in parts])
+        t_us = np.concatenate([t_us[keep]] + [p[1] for p in parts])
+        truth = np.concatenate([truth[keep]] + [p[2] for p in parts])
+        order = np.argsort(t, kind="stable")
+        return t[order], t_us[order], truth[order]

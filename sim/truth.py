@@ -32,6 +32,13 @@ only wants the latest heading, like ``compass demo``, can read any row).
     ``clock_s`` {"a": dt, "b": dt} receiver clock offsets, ``slips`` {"a": ["G05"...], "b": [...]}
     satellites whose ambiguity changed at this epoch.
 
+``type = "fault"`` (at the start and at the end of each ``[[faults]]`` entry, sim/faults.py)
+    ``event`` ("start" | "end"), ``index`` (the entry's place in the scenario), ``kind``,
+    ``target``, ``t_start_s``, ``t_end_s``, ``params`` {the kind's keys and values, defaults
+    included}; the end row also has ``effects`` {what the fault did to the bytes: counters such
+    as ``events_dropped``, ``bytes_dropped``, ``bytes_injected``, ``headers_injected``,
+    ``frames_corrupted`` (only those of its kind)}. ``t_s`` is ``t_start_s`` or ``t_end_s``.
+
 The DD ambiguities of another reference satellite of the same system follow from the same row:
 N(i, ref2) = N(i, ref) - N(ref2, ref). Files of format 1 (GPS only: ``ref_prn`` and PRN keys)
 are read into the same form.
@@ -116,6 +123,35 @@ class TruthEpoch:
         return None if a is None or b is None else a - b
 
 
+def fault_row(t_mono_ns: int, yaw: float, index: int, fault, event: str, effects: dict | None = None) -> dict:
+    """Row of the start or end (``event``) of a :class:`sim.faults.Fault`; ``yaw`` in radians."""
+    t_s = fault.t_start_s if event == "start" else fault.t_end_s
+    row = {"type": "fault", "event": event, "t_mono_ns": int(t_mono_ns), "t_s": round(float(t_s), 9),
+           "yaw_deg": yaw_deg(yaw), "index": index, "kind": fault.kind, "target": fault.target,
+           "t_start_s": fault.t_start_s, "t_end_s": fault.t_end_s, "params": fault.params()}
+    if effects is not None:
+        row["effects"] = dict(effects)
+    return row
+
+
+@dataclass
+class TruthFault:
+    """A fault of the truth file: its start row, and its end row's time and effects once read."""
+
+    index: int
+    kind: str
+    target: str
+    t_start_s: float
+    t_end_s: float
+    params: dict
+    start_mono_ns: int
+    end_mono_ns: int | None = None
+    effects: dict = field(default_factory=dict)
+
+    def active(self, t_mono_ns: int) -> bool:
+        return self.start_mono_ns <= t_mono_ns < (self.end_mono_ns if self.end_mono_ns is not None else 2 ** 63)
+
+
 @dataclass
 class Truth:
     header: dict
@@ -124,6 +160,7 @@ class Truth:
     att_deg: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))     # yaw, pitch, roll
     gyro_bias_dps: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     epochs: list[TruthEpoch] = field(default_factory=list)
+    faults: list[TruthFault] = field(default_factory=list)
 
     def epoch_at(self, week: int, tow_s: float) -> TruthEpoch | None:
         """The epoch row with this time tag (to within 1 ms), or None."""
@@ -141,6 +178,7 @@ def read_truth(path: str | Path) -> Truth:
     """Read a truth file (raises ValueError on a row that is not valid JSON or of unknown type)."""
     header = None
     att_t, att_s, att, bias, epochs = [], [], [], [], []
+    faults: dict[int, TruthFault] = {}
     with open(path) as f:
         for n, line in enumerate(f, 1):
             if not line.strip():
@@ -170,9 +208,16 @@ def read_truth(path: str | Path) -> Truth:
                     {key(k): v for k, v in row["dd_cycles"].items()},
                     {key(k): v for k, v in row["half_dd"].items()},
                     row["outage"], row["n_sats"], slips))
+            elif kind == "fault":
+                if row["event"] == "start":
+                    faults[row["index"]] = TruthFault(row["index"], row["kind"], row["target"], row["t_start_s"],
+                                                      row["t_end_s"], row["params"], row["t_mono_ns"])
+                elif row["index"] in faults:
+                    faults[row["index"]].end_mono_ns = row["t_mono_ns"]
+                    faults[row["index"]].effects = row.get("effects", {})
             else:
                 raise ValueError(f"{path}:{n}: unknown row type {kind!r}")
     if header is None or header.get("format") not in FORMATS_READ:
         raise ValueError(f"{path}: not a {FORMAT} file (no header row)")
     return Truth(header, np.array(att_t, np.int64), np.array(att_s), np.array(att).reshape(-1, 3),
-                 np.array(bias).reshape(-1, 3), epochs)
+                 np.array(bias).reshape(-1, 3), epochs, sorted(faults.values(), key=lambda f: f.start_mono_ns))

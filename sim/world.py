@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import heapq
 import math
+import threading
 from pathlib import Path
 from typing import Iterator
 
@@ -43,14 +44,16 @@ from drivers.imu.decoder import AccSettings, GyroSettings, ImuEncoder, MagSettin
 from drivers.gnss.lnav import ephemeris_from_subframes, subframes_from_ephemeris, transmission_week
 from sim import truth as truth_rows
 from sim.constellation import Constellation, gps_time_add
+from sim.fault_bytes import ByteFaults
+from sim.faults import of_kind
 from sim.gnss import GnssSimulator, stream
 from sim.scenario import Scenario, load_scenario, parse_gpst
-from sim.sensors import (DEG, ErrorChain, accel_truth_mps2, disturbance_ned_ut, gyro_truth_rps,
+from sim.sensors import (DEG, BridgeTicks, ErrorChain, accel_truth_mps2, disturbance_ned_ut, gyro_truth_rps,
                          mag_distort, mag_truth_ut, normal_gravity_mps2, tick_times)
 from sim.source import TRUTH, SimEvent
 from sim.trajectory import MoveTerm, Trajectory, dcm_bn, hand_rotation_moves, tremor_terms
 
-BLOCK_S = 10.0
+BLOCK_S = 1.0
 REPLY_DELAY_NS = 20_000_000
 AXIS_INDEX = {"roll": 0, "pitch": 1, "yaw": 2}
 
@@ -64,6 +67,8 @@ def build_trajectory(sc: Scenario) -> Trajectory:
     tc = sc.trajectory
     rng = stream(sc.scenario.seed, "trajectory")
     moves = [MoveTerm(AXIS_INDEX[m.axis], m.t_s, m.duration_s, math.radians(m.delta_deg)) for m in tc.moves]
+    for _, f in of_kind(sc.faults, "saturating_slew"):
+        moves.append(MoveTerm(AXIS_INDEX[f.options.axis], f.t_start_s, f.duration_s, math.radians(f.options.delta_deg)))
     tremors = []
     if tc.kind == "hand_rotation":
         h = tc.hand
@@ -142,26 +147,69 @@ class WorldSource:
         # the devices that answer before a run has begun (they track no satellite yet)
         self._idle_receivers = simulated_receivers(sc, _Sky(None, *sc.scenario.start_week_tow()))
         self._now_s = 0.0                         # scenario time of the latest event yielded
+        self._t0_ns = 0
+        self._prepared = False
+        self._faults: ByteFaults | None = None
+        # the runner's thread answers while the generator's thread advances the same devices
+        self._lock = threading.Lock()
 
     # ---- runner interface ----
-    def on_input(self, port: str, data: bytes) -> None:
-        """Hand what the daemon wrote to a receiver port to its simulated device."""
+    def on_input(self, port: str, data: bytes, t_ns: int | None = None) -> list[SimEvent]:
+        """Hand what the daemon wrote to a receiver port to its simulated device. With the
+        host time ``t_ns`` of the write (the live runner), the device's replies are returned, as
+        events :data:`REPLY_DELAY_NS` later (none on a port a fault keeps silent); without it
+        (in-process use), they come out of :meth:`events` after the event yielded last."""
         rx = {"gnss_a": "a", "gnss_b": "b"}.get(port)
         if rx is None:
-            return
-        receivers = self._gen.receivers if self._gen is not None else self._idle_receivers
-        for reply in receivers[rx].answer(data, self._now_s):
-            self._replies.append((port, reply))
+            return []
+        with self._lock:
+            receivers = self._gen.receivers if self._gen is not None else self._idle_receivers
+            now_s = self._now_s if t_ns is None else (t_ns - self._t0_ns) * 1e-9
+            replies = receivers[rx].answer(data, now_s)
+        if t_ns is None:
+            self._replies += [(port, reply) for reply in replies]
+            return []
+        t_reply = t_ns + REPLY_DELAY_NS
+        if self._faults is not None and self._faults.blocked(port, t_reply) is not None:
+            return []
+        return [SimEvent(t_reply, port, reply) for reply in replies]
+
+    def unplugged(self) -> list[tuple[str, float, float]]:
+        """(port, t_start_s, t_end_s) of every ``port_unplugged`` fault: the live runner removes
+        the port's pty in the interval (its bytes are dropped in :meth:`events` already)."""
+        return [(f.target, f.t_start_s, f.t_end_s) for _, f in of_kind(self.sc.faults, "port_unplugged")]
+
+    def prepare(self) -> None:
+        """Build the models now (orbits, sensor chains, compiled kernels), so that the next
+        :meth:`events` starts generating at once (the live runner calls it before its time origin)."""
+        with self._lock:
+            # the first block of a run pays for lazy imports and kernel loading: once, here
+            _Generator(self.sc, self.scenario_dir, 0).block(0.0, min(BLOCK_S, self.duration_s or BLOCK_S), False)
+            self._gen = _Generator(self.sc, self.scenario_dir, 0)
+            self._prepared = True
 
     def events(self, t0_ns: int, duration_s: float | None = None) -> Iterator[SimEvent]:
         duration = self.duration_s if duration_s is None else duration_s
-        gen = self._gen = _Generator(self.sc, self.scenario_dir, t0_ns)
+        self._t0_ns = t0_ns
+        with self._lock:
+            if not self._prepared:
+                self._gen = _Generator(self.sc, self.scenario_dir, t0_ns)
+            self._prepared = False
+            gen = self._gen
+            gen.t0_ns = t0_ns
+        faults = self._faults = ByteFaults(self.sc.faults, self.sc.scenario.seed, t0_ns,
+                            lambda t_s: float(gen.traj.state(np.array([t_s])).euler_rad[0, 2]))
+        yield from faults.apply(self._device_events(gen, t0_ns, duration))
+
+    def _device_events(self, gen: _Generator, t0_ns: int, duration: float) -> Iterator[SimEvent]:
         heap: list = []
         seq = 0
         block = 0
         while duration == 0 or block * BLOCK_S < duration:
             t1 = (block + 1) * BLOCK_S if duration == 0 else min((block + 1) * BLOCK_S, duration)
-            for ev in gen.block(block * BLOCK_S, t1, last=(duration != 0 and t1 >= duration)):
+            with self._lock:
+                new = gen.block(block * BLOCK_S, t1, last=(duration != 0 and t1 >= duration))
+            for ev in new:
                 heapq.heappush(heap, (ev.t_ns, seq, ev))
                 seq += 1
             limit = t0_ns + round((t1 + gen.horizon_margin_s) * 1e9)
@@ -193,7 +241,9 @@ class _Generator:
                                  sc.sky.elevation_mask_deg, sc.sky.obstructions, sc.gnss.system_letters)
         self.traj = build_trajectory(sc)
         self.gnss = GnssSimulator(sc.gnss, self.con, self.traj, (self.lat, self.lon, self.h),
-                                  self.week0, self.tow0, seed, sc.scenario.duration_s)
+                                  self.week0, self.tow0, seed, sc.scenario.duration_s,
+                                  resets=[(f.target[-1], f.t_start_s, f.t_end_s, f.options.half_cycle_unresolved_s)
+                                          for _, f in of_kind(sc.faults, "receiver_reset")])
         self.n_epoch = 0
         # ---- IMU ----
         im = sc.imu
@@ -215,12 +265,15 @@ class _Generator:
         start = parse_gpst(sc.scenario.start_gpst)
         self.field_ned = (np.asarray(im.mag.field_ned_ut) if im.mag.field_ned_ut is not None
                           else local_field(self.lat, self.lon, self.h, start).field_ned_ut)
-        self.k_tick = 0
+        self.truth_every = max(1, int(round(self.rate / sc.truth.rate_hz)))
+        self.ticks = BridgeTicks(self.rate, self.clock_ppm, self.t_us0, self.truth_every,
+                                 [(f.t_start_s, f.t_end_s, f.options.rate_hz)
+                                  for _, f in of_kind(sc.faults, "imu_rate_change")], sc.truth.rate_hz)
+        self.glitches = of_kind(sc.faults, "gyro_glitch")
         self.k_mag = 0
         self.last_gyro_dps = None
         self.last_internal = -1
         self.imu_port = _Port("imu", 921600)
-        self.truth_every = max(1, int(round(self.rate / sc.truth.rate_hz)))
         # ---- GNSS ports ----
         self.rx_ports = {r: _Port(f"gnss_{r}", getattr(sc.gnss, r).baudrate) for r in "ab"}
         self.receivers = simulated_receivers(sc, _Sky(self.con, self.week0, self.tow0))
@@ -259,27 +312,24 @@ class _Generator:
         sc, im = self.sc, self.sc.imu
         msgs: list[tuple[float, int, float, bytes]] = []      # (sample time, kind, ready, bytes)
         scale = 1.0 + self.clock_ppm * 1e-6
-        k_end = int(math.floor(t1_s * self.rate * scale))
-        if not last and k_end / self.rate / scale >= t1_s:
-            k_end -= 1
-        k = np.arange(self.k_tick, k_end + 1)
-        self.k_tick = k_end + 1
-        if k.size:
-            t, t_us = tick_times(k, self.rate, self.clock_ppm, self.t_us0)
+        t, t_us, truth_tick = self.ticks.block(t1_s, last)
+        if t.size:
             st = self.traj.state(t)
             c_bn = dcm_bn(st.euler_rad)
             gyro = self.gyro.sample(gyro_truth_rps(c_bn, st.omega_nb_b_rps, self.lat, im.gyro.earth_rate) / DEG)
+            for _, f in self.glitches:
+                self._glitch(gyro, t, f)
             acc = self.accel.sample(accel_truth_mps2(c_bn, st.omega_nb_b_rps, st.omega_dot_b_rps2, self.g,
                                                      im.accel.lever_arm_m))
-            lat_us = im.bridge.latency_us + self.latency_rng.uniform(0.0, im.bridge.jitter_us, k.size)
-            new_data = np.ones(k.size, bool)
+            lat_us = im.bridge.latency_us + self.latency_rng.uniform(0.0, im.bridge.jitter_us, t.size)
+            new_data = np.ones(t.size, bool)
             if im.gyro.internal_rate_hz > 0.0:
                 internal = np.floor(t * im.gyro.internal_rate_hz).astype(np.int64)
                 prev = np.concatenate(([self.last_internal], internal[:-1]))
                 new_data = internal != prev
                 self.last_internal = int(internal[-1])
             rates = gyro.value
-            for i in range(k.size):
+            for i in range(t.size):
                 if not new_data[i] and self.last_gyro_dps is not None:
                     rates[i] = self.last_gyro_dps
                 self.last_gyro_dps = rates[i]
@@ -289,7 +339,7 @@ class _Generator:
                 if self.encoder.has_acc:
                     frames.append(self.encoder.acc_frame(int(t_us[i]), acc.value[i]))
                 msgs.append((float(t[i]), 0, t[i] + lat_us[i] * 1e-6, self._bridge_bytes(frames)))
-                if int(k[i]) % self.truth_every == 0:
+                if truth_tick[i]:
                     out.append(SimEvent(self._ns(t[i]), TRUTH, truth_rows.encode_row(truth_rows.attitude_row(
                         self._ns(t[i]), t[i], st.euler_rad[i], st.omega_nb_b_rps[i], gyro.bias[i], t_us[i]))))
         if sc.imu.magnetometer:
@@ -298,6 +348,19 @@ class _Generator:
         msgs.sort(key=lambda m: (m[0], m[1]))
         for _, _, ready, data in msgs:
             out.append(SimEvent(self._ns(self.imu_port.send(ready, data)), "imu", data))
+
+    def _glitch(self, gyro, t, f) -> None:
+        """A ``gyro_glitch`` fault: its offset on its axes in its interval, clipped and flagged
+        at the chip's range like any reading."""
+        inside = (t >= f.t_start_s) & (t < f.t_end_s)
+        if not inside.any():
+            return
+        limit = self.sc.imu.gyro.options.full_scale
+        for name in f.options.axes:
+            a = "xyz".index(name)
+            v = gyro.value[inside, a] + f.options.rate_offset_dps
+            gyro.saturated[inside, a] |= np.abs(v) >= limit
+            gyro.value[inside, a] = np.clip(v, -limit, limit)
 
     def _mag_block(self, t1_s, last, scale, msgs):
         im = self.sc.imu

@@ -129,8 +129,8 @@ class YawProfileSource:
         self.duration_s = sc.scenario.duration_s
         self.profile = YawProfile(sc.scenario.initial_yaw_deg, sc.profile, sc.scenario.repeat)
 
-    def on_input(self, port: str, data: bytes) -> None:
-        pass                                     # the bridge takes no commands
+    def on_input(self, port: str, data: bytes, t_ns: int | None = None) -> list[SimEvent]:
+        return []                                # the bridge takes no commands
 
     def events(self, t0_ns: int, duration_s: float | None = None) -> Iterator[SimEvent]:
         sc = self.sc
