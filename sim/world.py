@@ -198,7 +198,7 @@ class WorldSource:
             gen = self._gen
             gen.t0_ns = t0_ns
         faults = self._faults = ByteFaults(self.sc.faults, self.sc.scenario.seed, t0_ns,
-                            lambda t_s: float(gen.traj.state(np.array([t_s])).euler_rad[0, 2]))
+                                           lambda t_s: float(gen.traj.state(np.array([t_s])).euler_rad[0, 2]))
         yield from faults.apply(self._device_events(gen, t0_ns, duration))
 
     def _device_events(self, gen: _Generator, t0_ns: int, duration: float) -> Iterator[SimEvent]:
