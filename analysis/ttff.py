@@ -189,8 +189,9 @@ def load_dataset(path: Path, dd_over: dict | None = None) -> Experiment:
     for e in nav.ephemerides:
         front.on_frame(e)
     front.store.iono = nav.iono
-    obs_a = read_obs(files["master_obs"], "a").epochs
-    obs_b = read_obs(files["slave_obs"], "b").epochs
+    keep = dd_params.system_letters + ("R",)            # GLONASS: tracked and counted
+    obs_a = read_obs(files["master_obs"], "a", keep).epochs
+    obs_b = read_obs(files["slave_obs"], "b", keep).epochs
     epochs: list[Epoch] = []
     t_first = None
     for ea, eb in _merge(obs_a, obs_b):

@@ -27,8 +27,8 @@ PAIR_PARAMS = DdParams(sigma_phase_cyc=0.003, sigma_code_m=0.12, systems=("gps",
 @pytest.fixture(scope="module")
 def dds():
     store = read_nav(SEPT + "base.nav").ephemeris_store()
-    a = read_obs(SEPT + "base.obs", "a").epochs
-    b = read_obs(SEPT + "rover.obs", "b").epochs
+    a = read_obs(SEPT + "base.obs", "a", "G").epochs
+    b = read_obs(SEPT + "rover.obs", "b", "G").epochs
     builder = DdBuilder(store, PAIR_PARAMS)
     out = [builder.build(ea, eb) for ea, eb in pair_epochs(a, b)]
     assert builder.rejected == {} and all(d is not None for d in out) and len(out) == 301

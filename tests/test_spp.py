@@ -33,7 +33,7 @@ def store():
 def test_base_within_10m_every_epoch(store):
     truth = _llh_file("base_position.txt")
     errs, nsat = [], []
-    for ep in read_obs(SEPT + "base.obs", "a").epochs:
+    for ep in read_obs(SEPT + "base.obs", "a", "G").epochs:
         sol = spp(ep, store)
         assert sol.ok, sol.reason
         errs.append(ecef_to_enu(sol.pos_ecef_m, truth))
@@ -43,6 +43,17 @@ def test_base_within_10m_every_epoch(store):
     assert len(d3) == 301 and d3.max() < 10.0
     assert np.linalg.norm(errs[:, :2], axis=1).max() < 5.0
     assert min(nsat) >= 8
+
+
+def test_base_with_every_system(store):
+    """The base's four-system solution (GPS, Galileo, BeiDou, QZSS, 36-37 satellites above 10 deg, a clock each)
+    against its published position, every 10th epoch; GLONASS observations are not used."""
+    truth = _llh_file("base_position.txt")
+    for ep in read_obs(SEPT + "base.obs", "a").epochs[::10]:
+        sol = spp(ep, store)
+        assert sol.ok and {q[0] for q in sol.svs} == set("GECJ") and len(sol.svs) >= 35
+        assert np.linalg.norm(ecef_to_enu(sol.pos_ecef_m, truth)) < 4.0    # GPS alone: up to 4.8 m
+        assert set(sol.clocks_m) == set("GECJ") and abs(sol.clocks_m["E"] - sol.clocks_m["G"]) < 30.0
 
 
 def test_rover_and_clock_only_solution(store):

@@ -133,8 +133,9 @@ def _read_versioned(path) -> tuple[list[str], float]:
 
 # ---- observation files -------------------------------------------------------------------
 
-def read_obs(path, receiver_id: str | None = None) -> RinexObs:
-    """Read a RINEX 2.xx or 3.0x observation file (GPS L1 C/A only)."""
+def read_obs(path, receiver_id: str | None = None, systems: str | None = None) -> RinexObs:
+    """Read a RINEX 2.xx or 3.0x observation file: one L1-band signal per satellite (module
+    docstring); ``systems`` (RINEX letters, e.g. "GE") keeps only those systems' records."""
     lines, version = _read_versioned(path)
     if lines[0][20:21] not in ("O", "o"):
         raise RinexError(f"{path}:1: not an observation file (type {lines[0][20:21]!r})")
@@ -182,7 +183,7 @@ def read_obs(path, receiver_id: str | None = None) -> RinexObs:
     rx_id = receiver_id if receiver_id is not None else (marker or Path(path).stem)
     out = RinexObs(version, marker, approx, interval, glonass_k=glo_k)
     if version >= 3.0:
-        columns = _signal_columns(types_v3)
+        columns = {k: v for k, v in _signal_columns(types_v3).items() if systems is None or k in systems}
         if not columns:
             raise RinexError(f"{path}: no L1-band observation types of GPS, Galileo, BeiDou, QZSS or GLONASS "
                              f"in the header")
