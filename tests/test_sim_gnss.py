@@ -7,15 +7,19 @@ events (slips, signal loss, outages, half cycles, sampling offsets) do what they
 from __future__ import annotations
 
 import math
+import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from core.constants import LAMBDA_L1_M
+from core.geodesy import azimuth_elevation, geodetic_to_ecef
+from core.gnss.orbit import sat_state, usable_health
 from core.gnss.dd import DdBuilder, DdParams
 from core.gnss.fixed_baseline import solve_fixed
 from service.config import ConfigError
+from sim.constellation import Constellation, gps_time_add
 from sim.scenario import load_scenario
 from sim.world import _Generator
 
@@ -243,3 +247,35 @@ def test_systems_and_events_of_other_systems_are_checked():
     rows = [gen.gnss.epoch(k) for k in range(8)]
     assert rows[6].truth.slips["b"] == ["C06"]
     assert rows[6].truth.dd_cycles["C06"] - rows[5].truth.dd_cycles["C06"] == -3
+
+
+def test_shipped_navigation_file_covers_every_shipped_scenario_with_every_system():
+    """sim/data/mixed_2024_06_24.nav (sim/data/SOURCE.txt): for every shipped scenario that flies
+    GNSS, flown with all four systems, at every minute of its duration every satellite above the
+    scenario's mask (placed by any of its ephemerides; the unhealthy ones, which no receiver
+    uses, left out) has an ephemeris in its fit window, and
+    each system has enough satellites for double differences (GPS, Galileo, BeiDou >= 4, QZSS >= 2)."""
+    flown = 0
+    for path in sorted((REPO / "sim" / "scenarios").glob("*.toml")):
+        data = tomllib.loads(path.read_text())
+        if data.pop("source", "world") != "world":
+            continue                                    # an IMU-only scenario (no sky)
+        data.setdefault("gnss", {})["systems"] = ALL
+        sc = load_scenario(data)
+        assert sc.sky.nav_file in (None, "")            # the shipped file
+        con = Constellation.from_file(None, systems=("G", "E", "C", "J"))
+        any_eph = {e.sv: e for e in con.ephemerides if usable_health(e)}
+        week0, tow0 = sc.scenario.start_week_tow()
+        rx = geodetic_to_ecef(*sc.site.llh())
+        mask = math.radians(sc.sky.elevation_mask_deg)
+        for dt in range(0, int(sc.scenario.duration_s) + 60, 60):
+            week, tow = gps_time_add(week0, tow0, min(dt, sc.scenario.duration_s))
+            count = dict.fromkeys("GECJ", 0)
+            for sv, e in any_eph.items():
+                _, el = azimuth_elevation(sat_state(e, week, tow).pos_m, rx)
+                if el >= mask:
+                    assert con.ephemeris(sv, week, tow) is not None, (path.name, dt, sv)
+                    count[sv[0]] += 1
+            assert min(count["G"], count["E"], count["C"]) >= 4 and count["J"] >= 2, (path.name, dt, count)
+        flown += 1
+    assert flown >= 3                                   # paper-static, paper-dynamic, outage
