@@ -22,8 +22,10 @@ from core.gnss.signals import SYSTEM_LETTERS
 from core.gnss.ambiguity import warm_up
 from drivers.gnss.rinex import read_nav, read_obs
 
+# GPS alone; all four at 10 deg (n ~ 32), 20 (~29), 25 (~26: the n = 25) and 30 deg (~20)
 CASES = ((("gps",), 10.0), (("gps", "galileo", "beidou", "qzss"), 10.0),
-         (("gps", "galileo", "beidou", "qzss"), 20.0), (("gps", "galileo", "beidou", "qzss"), 30.0))
+         (("gps", "galileo", "beidou", "qzss"), 20.0), (("gps", "galileo", "beidou", "qzss"), 25.0),
+         (("gps", "galileo", "beidou", "qzss"), 30.0))
 
 
 def run(quick: bool = False) -> list[dict]:

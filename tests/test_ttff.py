@@ -2,13 +2,14 @@
 simulated static scenario; the wrong-fix judge against truth integers and the truth vector;
 bad dataset files."""
 
+import argparse
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from analysis import ttff
+from analysis import mask_table, ttff
 from analysis.shared_data import real_data
 from service.cli import main as cli
 
@@ -130,3 +131,28 @@ def test_simulated_scenario_with_every_system():
     row = ttff.summarize("length+pitch+yaw", ttff.run_set(exp, "length+pitch+yaw", list(range(len(exp.epochs))), 1),
                          exp)
     assert row["fixes"] >= 5 and row["wrong_fixes"] == 0 and row["yaw_error_max_deg"] < 3.0
+
+
+@needs_real
+def test_mask_table_rows_are_those_of_compass_ttff(capsys, tmp_path):
+    """analysis.mask_table (the several-systems table of README and docs/gnss-core.md): each
+    of its runs equals `compass ttff` with the same mask and systems, and the Markdown line
+    shows those numbers."""
+    out = tmp_path / "table.json"
+    args = argparse.Namespace(source=str(REPO / "datasets" / "septentrio-1m.toml"), masks="30",
+                              systems=["gps", "gps,galileo,beidou,qzss"], config="config/sim.toml",
+                              max_starts=6, workers=1, json=str(out))
+    assert mask_table.main(args) == 0
+    table = capsys.readouterr().out.splitlines()
+    runs = json.loads(out.read_text())["runs"]
+    assert [r["systems"] for r in runs] == ["GPS", "all four"] and len(table) == 1 + 2 + 2
+    for run, line in zip(runs, table[3:]):
+        assert cli(["ttff", args.source, "--json", "--max-starts", "6", "--workers", "1",
+                    "--elevation-mask-deg", "30", "--systems", ",".join(run["systems_list"])]) == 0
+        direct = json.loads(capsys.readouterr().out)
+        assert run["rows"] == direct
+        cells = line.split(" | ")
+        assert cells[0] == "| 30°" and len(cells) == 7
+        for r, cell in zip(direct, cells[2:6]):
+            assert cell.startswith(f"{r['first_epoch_correct']}, ")
+    assert set(runs[1]["satellites_by_system"]) == {"gps", "galileo", "beidou", "qzss"}
