@@ -20,9 +20,10 @@ SOURCE is one of
   daemon's own parsers, decoders and loop; the truth rows give the true DD integers;
 * a **recording** (a .crec file or directory) of the simulator with ``--truth FILE`` (default:
   ``truth.jsonl`` in the recording's directory);
-* a **dataset** TOML (``datasets/*.toml``, documented in datasets/README.md): two RINEX observation
-  files, a navigation file, the baseline truth (ENU, m) and, for data without an IMU, the yaw and
-  pitch the windows are centred on.
+* a **dataset** TOML (``datasets/*.toml``, documented in datasets/README.md, read by ``sim.dataset``):
+  two RINEX observation files and a navigation file, or the two receivers' u-blox logs (read
+  through the daemon's parser), the baseline truth (ENU, m) and, for data without an IMU, the yaw
+  and pitch the windows are centred on.
 
 A wrong fix is an accepted integer vector that differs from the truth integers where the truth has
 them (simulation), else a fixed baseline more than a quarter wavelength from the truth vector.
@@ -47,8 +48,8 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.shared_data import real_data
 from core.constants import LAMBDA_L1_M
+from core.frames import GnssEpoch
 from core.geodesy import ecef_to_geodetic
 from core.gnss.ambiguity import warm_up
 from core.gnss.dd import DdParams
@@ -60,17 +61,19 @@ from core.gnss.float_filter import FloatFilterParams
 from core.gnss.fusion_params import CONSTRAINT_SETS, FusionParams
 from core.gnss.signals import SYSTEM_NAMES
 from core.params import ParamError
-from drivers.gnss.rinex import read_nav, read_obs
 from drivers.recording import RecordingReader
-from service.config import ConfigError, build, from_dict
+from service.config import ConfigError, from_dict
 from service.config import load as load_config
 from service.fixer import build_fusion
 from service.pipeline import Pipeline
 from service.replay import replay
 from sim.cli import RECORD_T0_NS
 from sim.cli import load_source as load_sim_source
+from sim.dataset import is_dataset, read_rinex
+from sim.dataset import load_dataset as load_dataset_file
 from sim.source import TRUTH
 from sim.truth import TruthEpoch, read_truth
+from sim.ubx_log import read_log
 
 PAPER = {   # Table 2 (static, 900 starts) and Table 3 (dynamic, 400 starts)
     "paper-static": {"none": (228.97, 700, 423), "length": (48.13, 900, 3),
@@ -99,6 +102,9 @@ def add_arguments(p):
     p.add_argument("--max-starts", type=int, help="only the first N starts (quick looks)")
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                    help="processes for the starts (default %(default)s)")
+    p.add_argument("--continuous", action="store_true",
+                   help="one fixer through the whole source from its first epoch, as the daemon runs it "
+                        "(the configuration's constraint set, or --constraints): each epoch's state")
     p.add_argument("--json", action="store_true", help="the table as a JSON list of rows")
     p.add_argument("--plot", metavar="FILE.png", help="TTFF against start time per constraint set")
 
@@ -128,18 +134,6 @@ class Experiment:
     load_s: float = 0.0
 
 
-def dataset_dir(d: dict, toml_dir: Path, file: str) -> Path:
-    """The data directory of a dataset's ``[data]`` table: ``real = NAME`` is a folder of the shared
-    real data (``shared/data/real/NAME`` beside the clone, or under $COMPASS_SHARED_DIR;
-    analysis.shared_data), ``dir = PATH`` a directory, absolute or relative to the dataset file."""
-    if ("real" in d) == ("dir" in d):
-        raise ConfigError(file, "data", "exactly one of real = NAME (shared/data/real/NAME) or dir = PATH")
-    if "real" in d:
-        return real_data(d["real"])
-    p = Path(os.path.expanduser(d["dir"]))
-    return p if p.is_absolute() else (toml_dir / p).resolve()
-
-
 def _dd_overrides(dd_params: DdParams, over: dict | None, file: str) -> DdParams:
     """``--elevation-mask-deg`` / ``--systems`` on a source's DD parameters."""
     if not over:
@@ -151,67 +145,51 @@ def _dd_overrides(dd_params: DdParams, over: dict | None, file: str) -> DdParams
 
 
 def load_dataset(path: Path, dd_over: dict | None = None) -> Experiment:
-    """A dataset TOML: RINEX pair + nav + truth + window centres (datasets/README.md)."""
+    """A dataset TOML (``sim.dataset``, datasets/README.md): a RINEX pair + nav, or the two
+    receivers' u-blox logs read through the daemon's parser (``sim.ubx_log``), with the truth
+    and the window centres."""
     t0 = time.perf_counter()
-    data = tomllib.loads(path.read_text())
-    file = str(path)
-    known = {"name", "description", "data", "truth", "attitude", "fusion", "gnss_dd", "gnss_float"}
-    for k in data:
-        if k not in known:
-            raise ConfigError(file, k, "unknown key; expected one of " + ", ".join(sorted(known)))
-    d = data.get("data", {})
-    for k in d:
-        if k not in ("real", "dir", "master_obs", "slave_obs", "nav"):
-            raise ConfigError(file, f"data.{k}", "unknown key; expected real or dir, master_obs, slave_obs, nav")
-    for k in ("master_obs", "slave_obs", "nav"):
-        if k not in d:
-            raise ConfigError(file, f"data.{k}", "required key missing")
-    data_dir = dataset_dir(d, path.parent, file)
-    files = {k: data_dir / d[k] for k in ("master_obs", "slave_obs", "nav")}
-    missing = [str(f) for f in files.values() if not f.is_file()]
-    if missing:
-        raise FileNotFoundError(f"{file}: data files not found: {', '.join(missing)} (the shared data "
-                                f"belongs beside the clone as ../shared, or set COMPASS_SHARED_DIR)")
-    truth = data.get("truth", {})
-    if "baseline_enu_m" not in truth:
-        raise ConfigError(file, "truth.baseline_enu_m", "required key missing (ENU metres)")
-    r_true = np.array(truth["baseline_enu_m"], dtype=float)
-    att = data.get("attitude", {})
-    for k in att:
-        if k not in ("yaw_deg", "pitch_deg", "sigma_yaw_deg", "sigma_pitch_deg"):
-            raise ConfigError(file, f"attitude.{k}", "unknown key")
-    params = build(FusionParams, data.get("fusion", {}), file, "fusion")
-    dd_params = _dd_overrides(build(DdParams, data.get("gnss_dd", {}), file, "gnss_dd"), dd_over, "command line")
-    float_params = build(FloatFilterParams, data.get("gnss_float", {}), file, "gnss_float")
-
-    nav = read_nav(files["nav"])
-    front = GnssFrontEnd(dd_params)
-    for e in nav.ephemerides:
-        front.on_frame(e)
-    front.store.iono = nav.iono
-    keep = dd_params.system_letters + ("R",)            # GLONASS: tracked and counted
-    obs_a = read_obs(files["master_obs"], "a", keep).epochs
-    obs_b = read_obs(files["slave_obs"], "b", keep).epochs
+    ds = load_dataset_file(path).with_dd(**(dd_over or {}))
+    r_true = np.array(ds.baseline_enu_m, dtype=float)
+    att = ds.attitude
+    front = GnssFrontEnd(ds.dd)
+    if ds.kind == "rinex":
+        obs_a, obs_b, nav = read_rinex(ds)
+        for e in nav.ephemerides:
+            front.on_frame(e)
+        front.store.iono = nav.iono
+        frames = ((frame.t_rx_ns, frame) for ea, eb in _merge(obs_a.epochs, obs_b.epochs)
+                  for frame in (ea, eb) if frame is not None)
+    else:
+        frames = _log_frames(ds)
     epochs: list[Epoch] = []
     t_first = None
-    for ea, eb in _merge(obs_a, obs_b):
-        for frame in (ea, eb):
-            if frame is None:
-                continue
-            hint = AttitudeHint(frame.t_rx_ns, math.radians(att.get("yaw_deg", math.nan)),
+    for t_rx_ns, frame in frames:
+        hint = None
+        if isinstance(frame, GnssEpoch) and frame.receiver_id == "a":
+            hint = AttitudeHint(t_rx_ns, math.radians(att.get("yaw_deg", math.nan)),
                                 math.radians(att.get("sigma_yaw_deg", 0.0)),
                                 math.radians(att.get("pitch_deg", math.nan)),
-                                math.radians(att.get("sigma_pitch_deg", 0.0))) if frame.receiver_id == "a" else None
-            for e_a, dd, h in front.on_frame(frame, hint):
-                ta = e_a.gps_week * 604800.0 + e_a.tow_s
-                t_first = ta if t_first is None else t_first
-                epochs.append(Epoch(ta - t_first, dd, h, r_true))
-    info = {"kind": "dataset", "file": file, "data_dir": str(data_dir),
+                                math.radians(att.get("sigma_pitch_deg", 0.0)))
+        for e_a, dd, h in front.on_frame(frame, hint):
+            ta = e_a.gps_week * 604800.0 + e_a.tow_s
+            t_first = ta if t_first is None else t_first
+            epochs.append(Epoch(ta - t_first, dd, h, r_true))
+    info = {"kind": "dataset", "file": ds.file, "data_dir": str(ds.data_dir), "data": ds.kind,
             "yaw_deg": att.get("yaw_deg"), "pitch_deg": att.get("pitch_deg"),
-            "truth_baseline_enu_m": list(r_true), "systems": list(dd_params.systems),
-            "elevation_mask_deg": dd_params.elevation_mask_deg}
-    return Experiment(data.get("name", path.stem), epochs, params, float_params, _interval(epochs), info,
+            "truth_baseline_enu_m": list(r_true), "systems": list(ds.dd.systems),
+            "elevation_mask_deg": ds.dd.elevation_mask_deg, "interval_s": ds.interval_s}
+    return Experiment(ds.name, epochs, ds.fusion, ds.float_filter, _interval(epochs), info,
                       time.perf_counter() - t0)
+
+
+def _log_frames(ds):
+    """The frames of both u-blox logs (``sim.ubx_log.read_log``) in time order, a before b, each
+    stamped with its stretch's GPS time in ns."""
+    both = [(t, 0 if rid == "a" else 1, k, f) for rid, key in (("a", "master_ubx"), ("b", "slave_ubx"))
+            for k, (t, f) in enumerate(read_log(ds.files[key], rid)[0])]
+    for t, _, _, f in sorted(both, key=lambda x: x[:3]):
+        yield int(round(t * 1e9)), f
 
 
 def _merge(obs_a, obs_b):
@@ -354,7 +332,7 @@ def load_source(source: str, truth: str | None, config: str, duration_s: float |
     path = Path(source)
     if path.suffix == ".toml":
         data = tomllib.loads(path.read_text())
-        if "data" in data:
+        if is_dataset(data):
             return load_dataset(path, dd_over)
         return load_scenario(path, _config_with(config, dd_over), duration_s, (dd_over or {}).get("systems"))
     return load_recording(path, Path(truth) if truth else None, _config_with(config, dd_over))
@@ -406,6 +384,42 @@ def run_start(exp: Experiment, constraints: str, k: int) -> StartResult:
             return StartResult(k, exp.epochs[k].t_s, True, (j - k + 1) * exp.dt_s, bool(wrong), bool(wrong10),
                                bool(ev.integrity), float(ev.ratio), float(length), float(yaw_err))
     return StartResult(k, exp.epochs[k].t_s, False)
+
+
+def run_continuous(exp: Experiment, constraints: str | None = None) -> list[dict]:
+    """One fixer through every epoch from the first (the daemon's way, where ``run_start``
+    restarts one per epoch): per epoch with double differences its time, state and fixed yaw,
+    and whether the fix is wrong (``judge``)."""
+    fixer = GnssFixer(exp.params, exp.float_params, constraints)
+    rows = []
+    for ep in exp.epochs:
+        if ep.dd is None:
+            continue
+        ev = fixer.update(ep.dd, ep.hint)
+        row = {"t_s": round(ep.t_s, 6), "gps_week": ev.week, "gps_tow_s": round(ev.t_gps_s, 6), "state": ev.state,
+               "yaw_deg": None, "sigma_yaw_deg": None, "wrong": False}
+        if ev.fixed:
+            row["yaw_deg"] = round(math.degrees(ev.yaw_rad) % 360.0, 6)
+            row["sigma_yaw_deg"] = round(math.degrees(ev.sigma_yaw_rad), 6)
+            ints = np.array([fixer.ints[q] for q in ep.dd.svs if q in fixer.ints])
+            if len(ints) == ep.dd.n:
+                row["wrong"] = bool(judge(ep, ints, ep.dd)[0])
+        rows.append(row)
+    return rows
+
+
+def continuous_summary(rows: list[dict], exp: Experiment) -> dict:
+    fixed = [r for r in rows if r["state"] == "fixed"]
+    err = []
+    for r in fixed:
+        e = exp.epochs[0].truth_r_enu_m
+        if e is not None:
+            err.append((r["yaw_deg"] - math.degrees(math.atan2(e[0], e[1])) + 180.0) % 360.0 - 180.0)
+    err = np.array(err)
+    return {"epochs": len(rows), "fixed": len(fixed), "wrong": sum(r["wrong"] for r in fixed),
+            "first_fixed_t_s": fixed[0]["t_s"] if fixed else None,
+            "yaw_error_rms_deg": round(float(np.sqrt(np.mean(err ** 2))), 4) if err.size else None,
+            "yaw_error_max_deg": round(float(np.max(np.abs(err))), 4) if err.size else None}
 
 
 _EXP: Experiment | None = None       # shared with forked workers
@@ -561,6 +575,14 @@ def main(args) -> int:
             print(f"compass ttff: {e}", file=sys.stderr)
             return 2
     warm_up()                        # compile once here, not in every forked worker
+    if args.continuous:
+        rows = run_continuous(exp, args.constraints[0] if args.constraints else None)
+        if args.json:
+            print(json.dumps(rows))
+        else:
+            summary = continuous_summary(rows, exp)
+            print(f"continuous fixer over {exp.name}: {summary}")
+        return 0
     sets = args.constraints or list(CONSTRAINT_SETS)
     starts = list(range(len(exp.epochs)))
     if args.max_starts is not None:

@@ -7,16 +7,22 @@ to the same sinks as live, and the loop steps after each record, exactly as
 loop's clock (what lets GNSS frames through while the gyro is silent); nothing reads a clock,
 so the output depends only on the recording (and the configuration, which must be the live
 run's for the output to match it).
+
+``--fixes`` prints each GNSS epoch's outcome as the fix payload the daemon publishes on
+``compass/<device_id>/fix`` (docs/protocol.md), one JSON line each, as the attitude side of the
+fusion receives it; with ``--json`` too, both kinds interleave in loop order (told apart by
+their ``schema``).
 """
 
 from __future__ import annotations
 
 import sys
 
+from core.fusion import Fusion
 from drivers.recording import RecordingError, RecordingReader
 from service.config import ConfigError
 from service.daemon import load_pipeline
-from service.payloads import to_json
+from service.payloads import fix_payload, to_json
 from service.zenoh_io import Publishers, daemon_session
 
 
@@ -25,6 +31,7 @@ def add_arguments(p):
     p.add_argument("--config", default="config/sim.toml",
                    help="the configuration of the run that recorded it (default %(default)s)")
     p.add_argument("--json", action="store_true", help="every attitude payload as a JSON line")
+    p.add_argument("--fixes", action="store_true", help="every fix payload (each GNSS epoch) as a JSON line")
     p.add_argument("--publish", action="store_true", help="also publish the payloads over zenoh (listens on the configuration's endpoint: not while that daemon runs)")
 
 
@@ -58,6 +65,8 @@ def main(args) -> int:
         pubs = Publishers(session, cfg.device_id)
     last = {}
     out = sys.stdout
+    if args.fixes and isinstance(pipeline.estimator, Fusion):
+        pipeline.estimator.on_fix = lambda ev: out.write(to_json(fix_payload(ev)) + "\n")
 
     def emit(payload):
         text = to_json(payload)
@@ -65,6 +74,8 @@ def main(args) -> int:
             pubs.attitude(text)
         if args.json:
             out.write(text + "\n")
+        elif args.fixes:
+            pass
         elif not last or payload["t_mono_ns"] - last["t_mono_ns"] >= 1_000_000_000:
             last.update(payload)
             out.write(f"t={payload['t_mono_ns'] * 1e-9:.3f}s yaw={payload['yaw_deg']:8.3f} deg "

@@ -204,6 +204,12 @@ def _ar1(x, phi, y0):
     return y
 
 
+def warm_up() -> None:
+    """Load (or compile) the numba kernel of the noise processes now, drawing no random number:
+    its first call takes a second or more, which a live run must not spend after its start."""
+    _ar1(np.zeros((1, 1)), 0.5, np.zeros(1))
+
+
 def _ar1_step(rng: np.random.Generator, n: int, m: int, phi: float, drive_sd: float,
               state: np.ndarray, gain: float = 1.0) -> np.ndarray:
     """n steps of y[k] = phi y[k-1] + gain * drive_sd * N(0,1), continuing from ``state``

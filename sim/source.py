@@ -17,7 +17,8 @@ A source is an object with
   t_start_s, t_end_s)]``: intervals in which the live runner removes a port's pty.
 
 A scenario file names its source with a top-level ``source = "..."`` (see ``sim.cli.SOURCES``);
-the source module's ``from_scenario(data, file)`` validates the rest and returns the source.
+the source module's ``from_scenario(data, file)`` validates the rest and returns the source. A
+dataset file (``compass sim --dataset``) gives a ``sim.dataset_source.DatasetSource``.
 """
 
 from __future__ import annotations

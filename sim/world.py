@@ -100,8 +100,9 @@ def broadcast_ephemerides(ephs, week: int, tow_s: float):
     return out
 
 
-class _Sky:
-    """The sky as the simulated receivers see it (``drivers.gnss.simulated.Sky``)."""
+class BroadcastSky:
+    """The sky as the simulated receivers see it (``drivers.gnss.simulated.Sky``): the ephemerides
+    of ``con`` and GPS time ``(week0, tow0)`` at device time 0."""
 
     def __init__(self, con: Constellation | None, week0: int, tow0: float):
         self.con, self.week0, self.tow0 = con, week0, tow0
@@ -145,7 +146,7 @@ class WorldSource:
         self._replies: list[tuple[str, bytes]] = []
         self._gen: _Generator | None = None
         # the devices that answer before a run has begun (they track no satellite yet)
-        self._idle_receivers = simulated_receivers(sc, _Sky(None, *sc.scenario.start_week_tow()))
+        self._idle_receivers = simulated_receivers(sc, BroadcastSky(None, *sc.scenario.start_week_tow()))
         self._now_s = 0.0                         # scenario time of the latest event yielded
         self._t0_ns = 0
         self._prepared = False
@@ -196,7 +197,7 @@ class WorldSource:
                 self._gen = _Generator(self.sc, self.scenario_dir, t0_ns)
             self._prepared = False
             gen = self._gen
-            gen.t0_ns = t0_ns
+            gen.t0_ns = gen.imu.t0_ns = t0_ns
         faults = self._faults = ByteFaults(self.sc.faults, self.sc.scenario.seed, t0_ns,
                                            lambda t_s: float(gen.traj.state(np.array([t_s])).euler_rad[0, 2]))
         yield from faults.apply(self._device_events(gen, t0_ns, duration))
@@ -225,27 +226,18 @@ class WorldSource:
             yield heapq.heappop(heap)[2]
 
 
-class _Generator:
-    """All models of one run, advanced block by block."""
+class ImuGenerator:
+    """The IMU bridge of a run: gyros, accelerometer and magnetometer on the ``imu`` port, and the
+    truth file's attitude rows, for a trajectory ``traj`` at the site of ``sc`` (the scenario's
+    ``[imu]``, ``[truth]``, ``[site]``, start time and IMU faults), advanced block by block. The
+    world source and the dataset player (``sim.dataset_source``) both use it."""
 
-    def __init__(self, sc: Scenario, scenario_dir: Path, t0_ns: int):
+    def __init__(self, sc: Scenario, traj: Trajectory, t0_ns: int = 0):
         self.sc = sc
-        self.t0_ns = t0_ns
+        self.traj = traj
+        self.t0_ns = t0_ns                        # host time of scenario time 0
         seed = sc.scenario.seed
-        self.week0, self.tow0 = sc.scenario.start_week_tow()
         self.lat, self.lon, self.h = sc.site.llh()
-        nav = sc.sky.nav_file
-        nav_path = (scenario_dir / nav) if nav and not Path(nav).is_absolute() else (Path(nav) if nav else None)
-        raw = Constellation.from_file(nav_path, systems=sc.gnss.system_letters)
-        self.con = Constellation(broadcast_ephemerides(raw.ephemerides, self.week0, self.tow0), raw.iono,
-                                 sc.sky.elevation_mask_deg, sc.sky.obstructions, sc.gnss.system_letters)
-        self.traj = build_trajectory(sc)
-        self.gnss = GnssSimulator(sc.gnss, self.con, self.traj, (self.lat, self.lon, self.h),
-                                  self.week0, self.tow0, seed, sc.scenario.duration_s,
-                                  resets=[(f.target[-1], f.t_start_s, f.t_end_s, f.options.half_cycle_unresolved_s)
-                                          for _, f in of_kind(sc.faults, "receiver_reset")])
-        self.n_epoch = 0
-        # ---- IMU ----
         im = sc.imu
         # the chips the scenario names, configured as it says (drivers.imu.CHIPS)
         self.encoder = ImuEncoder(im.setup, GyroSettings(chip=im.gyro.chip, options=im.gyro.options),
@@ -274,41 +266,12 @@ class _Generator:
         self.last_gyro_dps = None
         self.last_internal = -1
         self.imu_port = _Port("imu", 921600)
-        # ---- GNSS ports ----
-        self.rx_ports = {r: _Port(f"gnss_{r}", getattr(sc.gnss, r).baudrate) for r in "ab"}
-        self.receivers = simulated_receivers(sc, _Sky(self.con, self.week0, self.tow0))
-        self.gnss_pending: list[tuple[float, int, str, bytes]] = []
-        self.n_msg = 0
-        # GNSS messages of later blocks are ready no earlier than the block end plus this margin
-        # (a receiver samples up to ~1 ms before its tag, plus any configured early offset)
-        self.horizon_margin_s = min(0.0, min(getattr(sc.gnss, r).output_latency_s
-                                             - max(0.0, getattr(sc.gnss, r).measurement_time_offset_s)
-                                             for r in "ab") - 1.2e-3)
 
     def _ns(self, t_s: float) -> int:
         return self.t0_ns + int(round(t_s * 1e9))
 
-    # ---- one block of events ----
-    def block(self, t0_s: float, t1_s: float, last: bool) -> list[SimEvent]:
-        out: list[SimEvent] = []
-        if t0_s == 0.0:
-            out.append(SimEvent(self._ns(0.0), TRUTH, truth_rows.encode_row(self._header())))
-        self._imu_block(t0_s, t1_s, last, out)
-        self._gnss_block(t0_s, t1_s, last, out)
-        return out
-
-    def _header(self) -> dict:
-        sc = self.sc
-        return {"type": "header", "format": truth_rows.FORMAT, "t_mono_ns": self.t0_ns, "t_s": 0.0,
-                "yaw_deg": round(sc.trajectory.yaw0_deg % 360.0, 9), "scenario": sc.scenario.name,
-                "seed": sc.scenario.seed, "baseline_m": sc.gnss.baseline_m,
-                "site_llh_deg_m": [sc.site.lat_deg, sc.site.lon_deg, sc.site.height_m],
-                "start_week": self.week0, "start_tow_s": self.tow0,
-                "receivers": {"a": sc.gnss.a.type, "b": sc.gnss.b.type},
-                "imu_setup": sc.imu.setup, "imu_transport": sc.imu.transport,
-                "dd_convention": truth_rows.DD_CONVENTION}
-
-    def _imu_block(self, t0_s, t1_s, last, out):
+    def block(self, t0_s, t1_s, last, out) -> None:
+        """The IMU port's events and the attitude truth rows of ``[t0_s, t1_s)`` into ``out``."""
         sc, im = self.sc, self.sc.imu
         msgs: list[tuple[float, int, float, bytes]] = []      # (sample time, kind, ready, bytes)
         scale = 1.0 + self.clock_ppm * 1e-6
@@ -386,6 +349,62 @@ class _Generator:
             return b"".join(encode_record(can_id(f.sensor_id, f.seq), encode_payload(f.sensor_id, f.t_us, f.words))
                             for f in frames)
         return b"".join(encode_frame(f.sensor_id, f.seq, f.t_us, f.words) for f in frames)
+
+
+class _Generator:
+    """All models of one run, advanced block by block."""
+
+    def __init__(self, sc: Scenario, scenario_dir: Path, t0_ns: int):
+        self.sc = sc
+        self.t0_ns = t0_ns
+        seed = sc.scenario.seed
+        self.week0, self.tow0 = sc.scenario.start_week_tow()
+        self.lat, self.lon, self.h = sc.site.llh()
+        nav = sc.sky.nav_file
+        nav_path = (scenario_dir / nav) if nav and not Path(nav).is_absolute() else (Path(nav) if nav else None)
+        raw = Constellation.from_file(nav_path, systems=sc.gnss.system_letters)
+        self.con = Constellation(broadcast_ephemerides(raw.ephemerides, self.week0, self.tow0), raw.iono,
+                                 sc.sky.elevation_mask_deg, sc.sky.obstructions, sc.gnss.system_letters)
+        self.traj = build_trajectory(sc)
+        self.gnss = GnssSimulator(sc.gnss, self.con, self.traj, (self.lat, self.lon, self.h),
+                                  self.week0, self.tow0, seed, sc.scenario.duration_s,
+                                  resets=[(f.target[-1], f.t_start_s, f.t_end_s, f.options.half_cycle_unresolved_s)
+                                          for _, f in of_kind(sc.faults, "receiver_reset")])
+        self.n_epoch = 0
+        self.imu = ImuGenerator(sc, self.traj, t0_ns)
+        # ---- GNSS ports ----
+        self.rx_ports = {r: _Port(f"gnss_{r}", getattr(sc.gnss, r).baudrate) for r in "ab"}
+        self.receivers = simulated_receivers(sc, BroadcastSky(self.con, self.week0, self.tow0))
+        self.gnss_pending: list[tuple[float, int, str, bytes]] = []
+        self.n_msg = 0
+        # GNSS messages of later blocks are ready no earlier than the block end plus this margin
+        # (a receiver samples up to ~1 ms before its tag, plus any configured early offset)
+        self.horizon_margin_s = min(0.0, min(getattr(sc.gnss, r).output_latency_s
+                                             - max(0.0, getattr(sc.gnss, r).measurement_time_offset_s)
+                                             for r in "ab") - 1.2e-3)
+
+    def _ns(self, t_s: float) -> int:
+        return self.t0_ns + int(round(t_s * 1e9))
+
+    # ---- one block of events ----
+    def block(self, t0_s: float, t1_s: float, last: bool) -> list[SimEvent]:
+        out: list[SimEvent] = []
+        if t0_s == 0.0:
+            out.append(SimEvent(self._ns(0.0), TRUTH, truth_rows.encode_row(self._header())))
+        self.imu.block(t0_s, t1_s, last, out)
+        self._gnss_block(t0_s, t1_s, last, out)
+        return out
+
+    def _header(self) -> dict:
+        sc = self.sc
+        return {"type": "header", "format": truth_rows.FORMAT, "t_mono_ns": self.t0_ns, "t_s": 0.0,
+                "yaw_deg": round(sc.trajectory.yaw0_deg % 360.0, 9), "scenario": sc.scenario.name,
+                "seed": sc.scenario.seed, "baseline_m": sc.gnss.baseline_m,
+                "site_llh_deg_m": [sc.site.lat_deg, sc.site.lon_deg, sc.site.height_m],
+                "start_week": self.week0, "start_tow_s": self.tow0,
+                "receivers": {"a": sc.gnss.a.type, "b": sc.gnss.b.type},
+                "imu_setup": sc.imu.setup, "imu_transport": sc.imu.transport,
+                "dd_convention": truth_rows.DD_CONVENTION}
 
     # ---- GNSS ----
     def _gnss_block(self, t0_s, t1_s, last, out):

@@ -2,6 +2,7 @@
 rules, and replay of a simulated recording (the IMU decoder and its clock fit have their own
 tests: tests/test_imu_decoder.py, tests/test_imu_clock.py)."""
 
+import argparse
 import math
 from dataclasses import dataclass
 
@@ -17,6 +18,7 @@ from service.config import from_dict
 from service.pipeline import GNSS_HOLDOFF_NS, Pipeline
 from service.replay import replay
 from sim.yaw_profile import YawProfileScenario, YawProfileSource, Segment, YawProfile
+from sim.cli import add_arguments as sim_arguments
 from sim.cli import main as sim_main
 
 
@@ -116,12 +118,10 @@ def recording(tmp_path_factory):
         duration_s = 4.0
         yaw_rate_dps = 25.0
     """.replace("\n        ", "\n"))
-    class A:
-        scenario = str(scen)
-        record = str(d / "rec")
-        duration = None
-        truth = str(d / "truth.jsonl")
-    assert sim_main(A) == 0
+    parser = argparse.ArgumentParser()
+    sim_arguments(parser)
+    args = parser.parse_args(["--scenario", str(scen), "--record", str(d / "rec"), "--truth", str(d / "truth.jsonl")])
+    assert sim_main(args) == 0
     return d
 
 

@@ -112,7 +112,7 @@ def test_chip_internal_rate_repeats_samples():
     sc = load_scenario({"scenario": {"duration_s": 10.0}, "imu": {"gyro": {"internal_rate_hz": 256.0}}})
     gen = _Generator(sc, None, 0)
     out = []
-    gen._imu_block(0.0, 10.0, True, out)
+    gen.imu.block(0.0, 10.0, True, out)
     p = BridgeParser()
     words = [f.words[0] for ev in out if ev.port == "imu" for f in p.feed(ev.data) if f.sensor_id == SENSOR_GYRO_Z]
     stale = sum(1 for w in words if not w & ND_BIT)
@@ -126,7 +126,7 @@ def test_gyro_over_range_raises_the_alarm_bits():
         {"t_s": 0.5, "duration_s": 1.0, "axis": "yaw", "delta_deg": 200.0}]}})
     gen = _Generator(sc, None, 0)
     out = []
-    gen._imu_block(0.0, 3.0, True, out)
+    gen.imu.block(0.0, 3.0, True, out)
     p = BridgeParser()
     z = [f.words for ev in out if ev.port == "imu" for f in p.feed(ev.data) if f.sensor_id == SENSOR_GYRO_Z]
     alarmed = [w for w in z if w[0] & EA_BIT]

@@ -31,7 +31,9 @@ acquisition_s = 1.0
 
 def test_truth_matches_the_recording(tmp_path):
     scen = write_scenario(tmp_path, SCENARIO, truth="rate_hz = 10.0\n")
-    args = argparse.Namespace(scenario=str(scen), record=str(tmp_path / "rec"), duration=None, truth=None)
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    args = parser.parse_args(["--scenario", str(scen), "--record", str(tmp_path / "rec")])
     assert cli.main(args) == 0
     truth = read_truth(tmp_path / "truth.jsonl")
     assert truth.header["format"] == FORMAT and truth.header["baseline_m"] == 0.20
