@@ -6,6 +6,8 @@ STAMP := $(VENV)/.installed
 SECONDS ?= 0
 CONFIG ?= config/sim.toml
 SCENARIO ?= sim/scenarios/paper-static.toml
+DATASET ?=
+SPEED ?= 1
 
 .PHONY: run test test-slow bench venv clean
 
@@ -18,8 +20,14 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 # The main job: simulated tripod on virtual serial ports plus the daemon, printing heading.
+# `make run DATASET=septentrio-1m [SPEED=10]`: a real receiver pair's recording (datasets/NAME.toml)
+# on the ports instead, the daemon on the configuration the simulator writes for it.
 run: $(STAMP)
+ifneq ($(DATASET),)
+	$(BIN)/compass demo --dataset datasets/$(DATASET).toml --speed $(SPEED) --seconds $(SECONDS)
+else
 	$(BIN)/compass demo --config $(CONFIG) --scenario $(SCENARIO) --seconds $(SECONDS)
+endif
 
 # The whole default suite (slow fuzz/soak/Monte Carlo runs are excluded; see test-slow).
 test: $(STAMP)

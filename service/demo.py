@@ -1,8 +1,14 @@
 """``compass demo`` (what ``make run`` does): the simulator and the daemon as two processes on
 virtual serial ports, and a zenoh listener here printing the live heading next to the truth.
 
-``--seconds N`` stops after N seconds, 0 runs until Ctrl-C; both children get SIGTERM and the
-demo exits 0 when both exited 0.
+The simulator plays a scenario (``--scenario``, the daemon on ``--config``) or a real receiver
+pair's recording (``--dataset datasets/NAME.toml``, ``make run DATASET=NAME``): then the daemon
+runs on the configuration the simulator writes for the dataset, the recording starts once the
+daemon publishes its first status (``compass sim --wait-start``), and the demo ends when the
+recording has been played.
+
+``--seconds N`` stops after N seconds, 0 runs until Ctrl-C (or the recording's end); both
+children get SIGTERM and the demo exits 0 when both exited 0.
 """
 
 from __future__ import annotations
@@ -25,6 +31,12 @@ def add_arguments(p):
     p.add_argument("--config", default="config/sim.toml", help="daemon configuration (default %(default)s)")
     p.add_argument("--scenario", default="sim/scenarios/paper-static.toml",
                    help="simulator scenario (default %(default)s)")
+    p.add_argument("--dataset", help="play a real recording instead (datasets/*.toml); the daemon runs on "
+                                     "the configuration the simulator writes for it")
+    p.add_argument("--speed", type=float, default=1.0, help="dataset: play N times faster (default 1)")
+    p.add_argument("--run-dir", default="run/sim", help="dataset: the simulator's run directory (default %(default)s)")
+    p.add_argument("--zenoh-port", type=int, default=17447,
+                   help="dataset: the daemon's loopback zenoh port (default %(default)s)")
     p.add_argument("--seconds", type=float, default=0.0, help="stop after S seconds (0 = until Ctrl-C)")
 
 
@@ -68,28 +80,36 @@ def _stop(procs) -> list[int]:
 
 
 def main(args) -> int:
-    try:
-        cfg = load(args.config)
-    except ConfigError as e:
-        print(f"compass demo: {e}", file=sys.stderr)
-        return 2
     stop = []
     signal.signal(signal.SIGINT, lambda *a: stop.append(1))
     signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
-    sim = subprocess.Popen(_compass("sim", "--scenario", args.scenario, "--duration", "0"),
-                           stdout=subprocess.PIPE, text=True, start_new_session=True)
+    if args.dataset:
+        cmd = ("sim", "--dataset", args.dataset, "--speed", str(args.speed), "--wait-start",
+               "--run-dir", args.run_dir, "--zenoh-port", str(args.zenoh_port))
+    else:
+        cmd = ("sim", "--scenario", args.scenario, "--duration", "0")
+    sim = subprocess.Popen(_compass(*cmd), stdout=subprocess.PIPE, text=True, start_new_session=True)
     procs = [sim]
-    truth_path = None
+    truth_path, config = None, args.config
     for line in sim.stdout:
         print(f"sim: {line.rstrip()}")
         if line.startswith("truth "):
             truth_path = line.split(maxsplit=1)[1].strip()
+        if line.startswith("config "):
+            config = line.split(maxsplit=1)[1].strip()
         if line.strip() == "ready":
             break
     if sim.poll() is not None:
         print("compass demo: the simulator did not start", file=sys.stderr)
         return 1
-    daemon = subprocess.Popen(_compass("run", "--config", args.config), start_new_session=True)
+    try:
+        cfg = load(config)
+    except ConfigError as e:
+        print(f"compass demo: {e}", file=sys.stderr)
+        _stop([sim])
+        return 2
+    t_daemon = time.monotonic()
+    daemon = subprocess.Popen(_compass("run", "--config", config), start_new_session=True)
     procs.append(daemon)
     session = client_session(cfg.zenoh)
     att = session.declare_subscriber(key(cfg.device_id, "attitude"))
@@ -98,19 +118,31 @@ def main(args) -> int:
     t_start = time.monotonic()
     end = t_start + args.seconds if args.seconds > 0 else None
     last_print, latest, status = 0.0, None, {}
+    waiting = bool(args.dataset)                 # the recording starts once the daemon is up
+    first_fixed = None
     print("  time   heading (daemon)   truth     source          loop      worst lag")
     try:
         while not stop and (end is None or time.monotonic() < end):
             if daemon.poll() is not None or sim.poll() is not None:
-                print("compass demo: a child process ended", file=sys.stderr)
+                if args.dataset and sim.poll() == 0 and daemon.poll() is None:
+                    print("demo: the recording has been played")
+                else:
+                    print("compass demo: a child process ended", file=sys.stderr)
                 break
             s = att.try_recv()
             while s is not None:
                 latest = json.loads(s.payload.to_string())
+                if first_fixed is None and latest["source"] == "gnss_fixed":
+                    first_fixed = time.monotonic()
+                    print(f"demo: first fixed heading {first_fixed - t_daemon:.1f} s after the daemon started")
                 s = att.try_recv()
             st = status_sub.try_recv()
             if st is not None:
                 status = json.loads(st.payload.to_string()).get("loop", {})
+                if waiting:
+                    waiting = False
+                    sim.send_signal(signal.SIGUSR1)
+                    print(f"demo: daemon up after {time.monotonic() - t_daemon:.1f} s, playing {args.dataset}")
             now = time.monotonic()
             if latest is not None and now - last_print >= PRINT_PERIOD_S:
                 last_print = now
@@ -119,7 +151,7 @@ def main(args) -> int:
                 print(f"{now - t_start:6.1f} s  {latest['yaw_deg']:7.2f} deg        {truth_txt}  "
                       f"{latest['source']:<14}  {status.get('rate_hz', 0):6.1f} Hz  "
                       f"{status.get('worst_lag_ms', 0):6.1f} ms", flush=True)
-            elif latest is None and now - t_start > START_TIMEOUT_S:
+            elif latest is None and now - t_start > START_TIMEOUT_S + (60.0 if waiting else 0.0):
                 print("compass demo: no heading from the daemon", file=sys.stderr)
                 break
             time.sleep(0.02)

@@ -123,4 +123,5 @@ class GnssEngine:
                 "observations_by_system": {rid: _named(c) for rid, c in self.front.observations_by_system.items()},
                 "ephemerides_by_system": _named(self.front.store.count_by_system()),
                 "dd_rejected": dict(self.front.builder.rejected),
+                "slips": {"a": dict(self.front.builder.slip_a.counts), "b": dict(self.front.builder.slip_b.counts)},
                 "fixer": dict(self.fixer.counts)}
