@@ -30,15 +30,21 @@ def _named(by_letter: dict) -> dict:
 class GnssFrontEnd:
     """Ephemerides and both receivers' epochs in; (epoch_a, dd or None, hint) per matched pair out.
 
-    Epochs of a (master) and b (slave) are matched by time tag within ``max_tag_offset_s``
-    (whichever arrives first waits, at most ``max_wait_s`` of GPS time); a DdEpoch of None comes
-    with the builder's reason in ``builder.last_reason``."""
+    Epochs of a (master) and b (slave) are matched by time tag within ``max_tag_offset_s``.
+    Whichever arrives first waits until the other receiver's stream has gone past its time tag
+    (each receiver's epochs come in time order, so it can no longer be matched: counted
+    ``unpaired``), and at most ``max_pending`` epochs of a receiver wait (the oldest goes when
+    the other receiver is silent). Not a bound in GPS time: one receiver's epochs may reach the
+    daemon several seconds of GPS time ahead of the other's when a stalled stream delivers a
+    burst (a recording played faster than real time on a loaded host), and they must still be
+    paired. A DdEpoch of None comes with the builder's reason in ``builder.last_reason``."""
 
-    def __init__(self, dd_params: DdParams = DdParams(), max_wait_s: float = 3.0):
+    def __init__(self, dd_params: DdParams = DdParams(), max_pending: int = 32):
         self.store = EphemerisStore()
         self.builder = DdBuilder(self.store, dd_params)
-        self.max_wait_s = max_wait_s
+        self.max_pending = max_pending
         self._pending: dict[str, list] = {"a": [], "b": []}
+        self._latest: dict[str, float] = {}       # each receiver's newest epoch time (GPS s)
         self.counters = {"epochs_a": 0, "epochs_b": 0, "paired": 0, "unpaired": 0, "ephemerides": 0,
                          "foreign": 0, "other_frames": 0}
         self.observations_by_system: dict[str, dict[str, int]] = {"a": {}, "b": {}}   # latest epoch
@@ -65,23 +71,27 @@ class GnssFrontEnd:
         self.observations_by_system[rid] = frame.count_by_system()
         other = "b" if rid == "a" else "a"
         t = self._t(frame)
+        self._latest[rid] = t
         tol = self.builder.params.max_tag_offset_s
-        for j, (e2, h2) in enumerate(self._pending[other]):
+        waiting = self._pending[other]
+        keep = [(e2, h2) for e2, h2 in waiting if self._t(e2) >= t - tol]   # the rest: passed by this one
+        c["unpaired"] += len(waiting) - len(keep)
+        self._pending[other] = keep
+        for j, (e2, h2) in enumerate(keep):
             if abs(self._t(e2) - t) <= tol:
-                del self._pending[other][j]
+                del keep[j]
                 ea, eb, h = (frame, e2, hint) if rid == "a" else (e2, frame, h2)
-                self._purge(t)
                 c["paired"] += 1
                 return [(ea, self.builder.build(ea, eb), h)]
-        self._pending[rid].append((frame, hint))
-        self._purge(t)
+        if self._latest.get(other, -1e300) > t + tol:     # the other receiver has passed it
+            c["unpaired"] += 1
+            return []
+        mine = self._pending[rid]
+        mine.append((frame, hint))
+        if len(mine) > self.max_pending:
+            del mine[0]
+            c["unpaired"] += 1
         return []
-
-    def _purge(self, t_now: float) -> None:
-        for rid, lst in self._pending.items():
-            keep = [(e, h) for e, h in lst if t_now - self._t(e) <= self.max_wait_s]
-            self.counters["unpaired"] += len(lst) - len(keep)
-            self._pending[rid] = keep
 
 
 class GnssEngine:
