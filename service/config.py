@@ -85,6 +85,7 @@ class GnssReceiverConfig:
     configure: bool = True          # send the receiver's rate/message configuration at start
     config_timeout_s: float = 1.0   # wait for each ACK
     config_retries: int = 2
+    epoch_interval_s: float = 1.0   # what the status expects until it has seen two epochs (service.health)
     options: Any = options_field(RECEIVER_OPTIONS)
 
     def __post_init__(self):
@@ -92,6 +93,7 @@ class GnssReceiverConfig:
         check(bool(self.port), "port", "a device path or pyserial URL")
         check(0.05 <= self.config_timeout_s <= 30.0, "config_timeout_s", "0.05..30 s")
         check(0 <= self.config_retries <= 10, "config_retries", "an integer 0..10")
+        check(0.01 <= self.epoch_interval_s <= 3600.0, "epoch_interval_s", "0.01..3600 s")
         fill_options(self)
 
     def configure_options(self) -> dict:

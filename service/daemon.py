@@ -36,9 +36,9 @@ from service.config import ConfigError, load
 from service.fixer import start_fixer
 from service.fixer import warm_up as fixer_warm_up
 from service.nmea import NmeaWriter
-from service.health import Alarms, StreamHealth
+from service.health import DEFAULT_EPOCH_INTERVAL_S, Alarms, StreamHealth
 from service.payloads import fusion_status, to_json
-from service.pipeline import IMU_PORT, Pipeline
+from service.pipeline import IMU_PORT, Pipeline, gnss_port_name
 from service.sdnotify import Notifier
 from service.state_store import StatePersistence, StateStore, sensor_fingerprint
 from service.status import LoopStats, build_status, device_alarms
@@ -217,8 +217,10 @@ class Daemon:
     def _loop(self, pubs, start_ns: int) -> None:
         p, clock, cfg = self.pipeline, self.clock, self.cfg
         stats = LoopStats(clock())
+        intervals = {gnss_port_name(rid): rx.epoch_interval_s for rid, rx in cfg.gnss.items()}
         streams = {name: StreamHealth(name, start_ns, imu=name == IMU_PORT,
-                                      nominal_rate_hz=cfg.imu.gyro_rate_hz if cfg.imu is not None else None)
+                                      nominal_rate_hz=cfg.imu.gyro_rate_hz if cfg.imu is not None else None,
+                                      expected_interval_s=intervals.get(name, DEFAULT_EPOCH_INTERVAL_S))
                    for name in p.ports}
         alarms = Alarms()
         period_ns = int(cfg.output.status_period_s * 1e9)

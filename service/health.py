@@ -9,8 +9,9 @@ opened) is ``lost`` at once. Thresholds:
   ``core.gyro_outage``); the gyro rate is measured from the samples' own times over the last
   :data:`RATE_WINDOW_S` and is an alarm beyond :data:`RATE_TOLERANCE` of ``imu.gyro_rate_hz``.
 * GNSS receiver: from its observed epoch interval (the median of the GPS-time steps between
-  its last epochs, 1 s until two have come), so a 30 s-epoch receiver raises nothing between
-  epochs: silent after 1.5 intervals + 0.25 s, lost after 3 intervals + 1 s.
+  its last epochs; until two have come, the configured ``[gnss.x] epoch_interval_s``, default
+  1 s), so a 30 s-epoch receiver raises nothing between epochs, its first two included: silent
+  after 1.5 intervals + 0.25 s, lost after 3 intervals + 1 s.
 
 :class:`Alarms` keeps the active alarms and the last raise/clear transitions with their host
 time and the fusion's GPS mapping of it (the payload is built in ``service.payloads``); the
@@ -31,11 +32,11 @@ DEFAULT_EPOCH_INTERVAL_S = 1.0
 ALARM_EVENTS = 32
 
 
-def epoch_interval_s(epoch_gps_s) -> float:
-    """The median positive step between consecutive epoch GPS times (s), or the default."""
+def epoch_interval_s(epoch_gps_s, default_s: float = DEFAULT_EPOCH_INTERVAL_S) -> float:
+    """The median positive step between consecutive epoch GPS times (s), or ``default_s``."""
     t = list(epoch_gps_s)
     steps = [b - a for a, b in zip(t, t[1:]) if b > a]
-    return statistics.median(steps) if steps else DEFAULT_EPOCH_INTERVAL_S
+    return statistics.median(steps) if steps else default_s
 
 
 def gnss_thresholds_s(interval_s: float) -> tuple[float, float]:
@@ -46,14 +47,16 @@ def gnss_thresholds_s(interval_s: float) -> tuple[float, float]:
 class StreamHealth:
     """One port's stream state (module docstring)."""
 
-    def __init__(self, port: str, start_ns: int, imu: bool, nominal_rate_hz: float | None = None):
+    def __init__(self, port: str, start_ns: int, imu: bool, nominal_rate_hz: float | None = None,
+                 expected_interval_s: float = DEFAULT_EPOCH_INTERVAL_S):
         self.port = port
         self.imu = imu
         self.start_ns = start_ns
         self.nominal_rate_hz = nominal_rate_hz
+        self.expected_interval_s = expected_interval_s      # receiver: until two epochs have come
         self.state = "lost"
         self.age_s: float | None = None
-        self.interval_s = 1.0 / nominal_rate_hz if imu and nominal_rate_hz else DEFAULT_EPOCH_INTERVAL_S
+        self.interval_s = 1.0 / nominal_rate_hz if imu and nominal_rate_hz else expected_interval_s
         self.silent_after_s, self.lost_after_s = ((IMU_SILENT_S, IMU_LOST_S) if imu
                                                   else gnss_thresholds_s(self.interval_s))
         self.rate_hz: float | None = None
@@ -63,7 +66,7 @@ class StreamHealth:
     def update(self, now_ns: int, last_frame_ns: int | None, reader_open: bool,
                epoch_gps_s=(), gyro_t_ns: int | None = None, gyro_steps: int = 0) -> str:
         if not self.imu:
-            self.interval_s = epoch_interval_s(epoch_gps_s)
+            self.interval_s = epoch_interval_s(epoch_gps_s, self.expected_interval_s)
             self.silent_after_s, self.lost_after_s = gnss_thresholds_s(self.interval_s)
         self.age_s = None if last_frame_ns is None else max(0.0, (now_ns - last_frame_ns) * 1e-9)
         age = self.age_s if self.age_s is not None else (now_ns - self.start_ns) * 1e-9

@@ -105,7 +105,8 @@ def main(args) -> int:
             if args.scenario:
                 raise ConfigError("command line", "--scenario", "either --scenario or --dataset")
             src = dataset_source(args.dataset, args.run_dir, args.speed, args.seed)
-            config_text = daemon_config(src.ds, args.run_dir, args.zenoh_port, args.speed, OUTPUT_LATENCY_S)
+            config_text = daemon_config(src.ds, args.run_dir, args.zenoh_port, args.speed, OUTPUT_LATENCY_S,
+                                        epoch_interval_s=src.epoch_interval_s)
             load, path = functools.partial(dataset_source, run_dir=args.run_dir, speed=args.speed,
                                            seed=args.seed), args.dataset
         else:

@@ -16,6 +16,9 @@ recording (``DIR/compass.toml`` with ``--record DIR``), so that ``compass run --
   fix's angles come from carrier phase over the baseline, their errors scale with 1 / length
   (on the 0.99 m Septentrio pair: 0.10 and 0.20 deg; with the 0.5 deg default the filter trusts
   a 0.07 deg heading too little and coasts on the gyro, 0.17 deg RMS off the truth at 1 Hz);
+* each receiver's ``epoch_interval_s``: the recording's epoch interval, which the status
+  expects until it has seen two epochs (a 30 s recording raises no "silent" alarm between its
+  first two epochs);
 * ``[gyro_yaw] initial_yaw_deg``: the dataset's ``[attitude] yaw_deg`` (its window centre, a
   heading such as a user would give) when it has one.
 
@@ -59,7 +62,7 @@ def _table(name: str, values: dict) -> list[str]:
 
 
 def daemon_config(ds: Dataset, run_dir: str | Path, zenoh_port: int = 17447, speed: float = 1.0,
-                  output_latency_s: float = 0.05, device_id: str = "compass0") -> str:
+                  output_latency_s: float = 0.05, device_id: str = "compass0", epoch_interval_s: float = 1.0) -> str:
     """The configuration text (module docstring); ConfigError if the daemon would refuse it."""
     d = Path(run_dir).resolve()
     log = ds.kind == "ubx"
@@ -69,7 +72,7 @@ def daemon_config(ds: Dataset, run_dir: str | Path, zenoh_port: int = 17447, spe
     lines += _table("zenoh", {"listen": [f"tcp/127.0.0.1:{zenoh_port}"]}) + [""]
     lines += _table("imu", {"transport": "serial", "port": str(d / "imu"), "setup": SETUP}) + [""]
     for r in "ab":
-        rx = {"type": ds.receivers[r], "port": str(d / f"gnss_{r}")}
+        rx = {"type": ds.receivers[r], "port": str(d / f"gnss_{r}"), "epoch_interval_s": float(epoch_interval_s)}
         if log:
             rx["configure"] = False          # a recording answers no command
         lines += _table(f"gnss.{r}", rx) + [""]

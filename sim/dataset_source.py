@@ -120,6 +120,9 @@ class DatasetSource:
         if self.master_ecef is None:
             raise ValueError(f"{ds.file}: no position of the master receiver")
         self.duration_s = (max(tags) - self.t0_gps_s) / speed + TAIL_S
+        # the recording's epoch interval (the median step of the master's time tags)
+        steps = np.diff([p.t_gps_s for p in self.played["a"]])
+        self.epoch_interval_s = float(np.median(steps[steps > 0])) if np.any(steps > 0) else 1.0
         self.seed = seed
 
     @staticmethod

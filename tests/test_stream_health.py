@@ -38,6 +38,20 @@ def test_receiver_states_follow_its_epoch_interval(interval):
     assert h.update(last + 1, last, False, epochs) == "lost"                 # the port vanished
 
 
+def test_a_sparse_receiver_is_not_silent_before_its_second_epoch():
+    # a 30 s receiver after its first epoch: with the default 1 s the status would call it silent
+    # after 1.75 s and lost after 4 s (what the real pair decimated to 30 s raised through the
+    # daemon); the configured [gnss.x] epoch_interval_s stands in until two epochs have come
+    first = [1000.0]
+    last = 10 * S
+    assert StreamHealth("gnss_a", 0, imu=False).update(last + 20 * S, last, True, first) == "lost"
+    h = StreamHealth("gnss_a", 0, imu=False, expected_interval_s=30.0)
+    assert h.update(last + 20 * S, last, True, first) == "ok" and h.alarms() == set()
+    assert h.update(last + 46 * S, last, True, first) == "silent"
+    # once two epochs have come, their own interval decides, whatever was expected
+    assert h.update(last + 2 * S, last, True, [1000.0, 1001.0]) == "silent" and h.interval_s == 1.0
+
+
 def test_a_stream_that_never_started_ages_from_the_start():
     h = StreamHealth("gnss_b", start_ns=5 * S, imu=False)
     assert h.update(5 * S + S, None, True) == "ok" and h.age_s is None
