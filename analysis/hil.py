@@ -148,8 +148,9 @@ def live_run(dataset: str, work: Path, speed: float, duration_s: float | None, l
                 p.wait()
     truth = read_truth(work / "truth.jsonl")
     t_last_imu_ns = int(truth.att_t_mono_ns[-1]) if len(truth.att_t_mono_ns) else int(time.monotonic() * 1e9)
+    t_first_ns = int(truth.header.get("t_mono_ns", t_go * 1e9))       # the run's time 0: its first bytes
     return {"config": config, "msgs": col.msgs, "t_daemon": t_daemon, "t_ready": t_ready, "t_go": t_go,
-            "t_last_imu_ns": t_last_imu_ns,
+            "t_first_ns": t_first_ns, "t_last_imu_ns": t_last_imu_ns,
             "rc_daemon": rc_daemon, "rc_sim": sim.returncode, "zenoh_port": zport}
 
 
@@ -199,19 +200,21 @@ def figures(ds, live: dict, offline_rows: list[dict], replays: list[str]) -> dic
         out["beyond_5_sigma"] = int(np.sum(np.abs(err) > 5.0 * sig))
         out["published_sigma_median_deg"] = round(float(np.median(sig)), 4)
         out["first_fixed_heading_after_daemon_start_s"] = round(att[0][0] - live["t_daemon"], 2)
-        out["first_fixed_heading_after_first_epoch_s"] = round(att[0][0] - live["t_go"], 2)
+        out["first_fixed_heading_after_first_epoch_s"] = round(att[0][0] - live["t_first_ns"] * 1e-9, 2)
     out["daemon_ready_after_start_s"] = round(live["t_ready"] - live["t_daemon"], 2)
     status = [m for _, m in msgs["status"]]
     out["status_messages"] = len(status)
-    # Alarms raised while the recording played (from SIGUSR1 to the simulator's last IMU sample):
-    # false alarms. Before it the ports are silent (the simulator waits for the daemon), after it
-    # the simulator has ended; those alarms are true and only listed.
-    t0_ns, t1_ns = int(live["t_go"] * 1e9), live["t_last_imu_ns"]
+    # Alarms raised while the recording played (from the run's time 0, its first bytes, to the
+    # simulator's last IMU sample): false alarms. Before it the ports are silent (the simulator
+    # waits for the daemon), after it the simulator has ended; those alarms are true, only listed.
+    t0_ns, t1_ns = live["t_first_ns"], live["t_last_imu_ns"]
     events = {(e["alarm"], e["event"], e["t_mono_ns"]) for s in status for e in s.get("alarm_events", [])}
     raised = sorted((t, a) for a, ev, t in events if ev == "raised")
     out["alarms_raised_while_playing"] = [a for t, a in raised if t0_ns < t <= t1_ns]
+    out["alarms_raised_while_playing_at_s"] = [round((t - t0_ns) * 1e-9, 2) for t, a in raised if t0_ns < t <= t1_ns]
+    out["play_s"] = round((t1_ns - t0_ns) * 1e-9, 2)
     out["alarms_outside_play"] = sorted({a for t, a in raised if not t0_ns < t <= t1_ns})
-    during = [m for t, m in msgs["status"] if live["t_go"] < t <= t1_ns * 1e-9]
+    during = [m for t, m in msgs["status"] if t0_ns * 1e-9 < t <= t1_ns * 1e-9]
     out["alarms_active_at_end_of_play"] = during[-1].get("alarms", []) if during else None
     if status:
         last = status[-1]
