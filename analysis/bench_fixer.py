@@ -3,7 +3,9 @@ float filter, primary triple, Extended LAMBDA, acceptance, fixed baseline, integ
 on the real Septentrio pair, GPS alone and GPS + Galileo + BeiDou + QZSS at several masks (n =
 double differences). Rows: a new fixer at every epoch (the search, ``search``) and one fixer run
 through the recording (mostly tracking a fix, ``through``); mean and 99th percentile over the
-epochs, microseconds, one thread. The daemon's fixer thread has a 1 Hz slot (1e6 us).
+epochs, microseconds, one thread, wall clock (``value``, ``p99``, ``max``) and the thread's CPU
+time (``cpu_*``: on a shared machine the wall clock also counts the time other processes held
+the core). The daemon's fixer thread has a 1 Hz slot (1e6 us).
 """
 
 from __future__ import annotations
@@ -42,18 +44,23 @@ def run(quick: bool = False) -> list[dict]:
         dds = dds[:40] if quick else dds
         n = int(np.median([dd.n for dd in dds]))
         label = f"{''.join(SYSTEM_LETTERS[s] for s in systems)} mask {mask:g} n={n}"
-        search = []
+        search, search_cpu = [], []
         for dd in dds:
             f = GnssFixer(params, constraints="length+pitch+yaw")
-            t0 = time.perf_counter_ns()
+            t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
             f.update(dd, hint)
             search.append((time.perf_counter_ns() - t0) / 1e3)
-        f, through = GnssFixer(params, constraints="length+pitch+yaw"), []
+            search_cpu.append((time.thread_time_ns() - c0) / 1e3)
+        f, through, through_cpu = GnssFixer(params, constraints="length+pitch+yaw"), [], []
         for dd in dds:
-            t0 = time.perf_counter_ns()
+            t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
             f.update(dd, hint)
             through.append((time.perf_counter_ns() - t0) / 1e3)
-        for name, t in (("search", search), ("through", through)):
+            through_cpu.append((time.thread_time_ns() - c0) / 1e3)
+        # wall time, and the thread's CPU time (what a loaded machine's preemption does not inflate)
+        for name, t, c in (("search", search, search_cpu), ("through", through, through_cpu)):
             rows.append({"name": f"{name} {label}", "value": float(np.mean(t)), "unit": "us",
-                         "p99": float(np.percentile(t, 99)), "max": float(np.max(t)), "n": n})
+                         "p99": float(np.percentile(t, 99)), "max": float(np.max(t)), "n": n,
+                         "cpu_mean": float(np.mean(c)), "cpu_p99": float(np.percentile(c, 99)),
+                         "cpu_max": float(np.max(c))})
     return rows

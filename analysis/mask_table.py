@@ -6,11 +6,12 @@ runs ``compass ttff`` on a dataset (or scenario) for every elevation mask of ``-
 10, 20, 25, 30, 35, 40 deg) and every system set of ``--systems`` (default GPS alone, then GPS +
 Galileo + BeiDou + QZSS), each with the four constraint sets, and prints the Markdown table:
 per row the satellites in the double differences (mean per epoch, per system) and per
-constraint set the starts fixed correctly at their first epoch, the wrong fixes and the mean
-TTFF; then the fixed yaw error (RMS / max over the accepted first fixes, against the truth
+constraint set the starts fixed correctly at their first epoch, the wrong fixes, the mean TTFF
+and the starts fixed at all before the data end; then the fixed yaw error (RMS / max over the accepted first fixes, against the truth
 baseline) of each constraint set. ``--json FILE`` also writes every ``compass ttff`` row. The
 same code as ``compass ttff`` (``analysis.ttff``): every setting at the configuration's and the
-dataset's defaults, nothing fitted here. Twelve runs of 301 starts take 10-30 min on two cores.
+dataset's defaults, nothing fitted here. Twelve runs of 301 starts took 52 min on the shared
+2-core machine (load ~14); most of it the four-system runs at 10-25 deg, where few starts fix early.
 """
 
 from __future__ import annotations
@@ -45,7 +46,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _cell(row: dict) -> str:
     if not row["fixes"]:
         return f"{row['first_epoch_correct']}, no fix"
-    return f"{row['first_epoch_correct']}, {row['wrong_fixes']} wrong, {row['mean_ttff_s']:g} s"
+    return (f"{row['first_epoch_correct']}, {row['wrong_fixes']} wrong, {row['mean_ttff_s']:.2f} s"
+            f" ({row['fixes']} fixed)")
 
 
 def _yaw(row: dict) -> str:
@@ -85,6 +87,7 @@ def _commit() -> str:
 def main(args) -> int:
     masks = [float(x) for x in args.masks.split(",") if x.strip()]
     system_sets = args.systems or list(DEFAULT_SYSTEMS)
+    commit = _commit()               # of the code that runs (the tree may move during a long run)
     warm_up()
     runs, t0 = [], time.perf_counter()
     for mask in masks:
@@ -100,12 +103,12 @@ def main(args) -> int:
                          "starts": len(starts), "satellites_by_system": rows[0]["satellites_by_system"],
                          "rows": rows})
             print(f"# mask {mask:g} {systems}: done at {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    print(f"Source {args.source}, {runs[0]['starts'] if runs else 0} starts per run, commit {_commit()}; "
-          "cells: first-epoch correct fixes, wrong fixes, mean TTFF")
+    print(f"Source {args.source}, {runs[0]['starts'] if runs else 0} starts per run, commit {commit}; "
+          "cells: first-epoch correct fixes, wrong fixes, mean TTFF (fixes within the data)")
     print(markdown(runs))
     if args.json:
         with open(args.json, "w") as f:
-            json.dump({"source": args.source, "commit": _commit(), "runs": runs}, f, indent=1)
+            json.dump({"source": args.source, "commit": commit, "runs": runs}, f, indent=1)
     return 0
 
 
