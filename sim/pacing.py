@@ -44,23 +44,35 @@ CHUNK_NS = 100_000_000
 QUEUE_CHUNKS = 20
 BIN_NS = 10_000                         # lateness histogram: 10 us bins ...
 N_BINS = 200_000                        # ... up to 2 s (later: the last bin; the maximum is exact)
+SPAN_NS = 10_000_000_000
 END = "end"
 
 
 class Lateness:
-    """Histogram of delivery lateness (ns), with exact count and maximum."""
+    """Histogram of delivery lateness (ns), with exact count and maximum, and the maximum per
+    :data:`SPAN_NS` of event time since the first event (where in the run the tail is)."""
 
     def __init__(self):
         self.bins = np.zeros(N_BINS, np.int64)
         self.n = 0
         self.max_ns = 0
+        self.t_first_ns: int | None = None
+        self.span_max_ns: list[int] = []
 
-    def add(self, late_ns: int) -> None:
+    def add(self, late_ns: int, t_ns: int | None = None) -> None:
         late_ns = max(0, late_ns)
         self.bins[min(late_ns // BIN_NS, N_BINS - 1)] += 1
         self.n += 1
         if late_ns > self.max_ns:
             self.max_ns = late_ns
+        if t_ns is not None:
+            if self.t_first_ns is None:
+                self.t_first_ns = t_ns
+            k = (t_ns - self.t_first_ns) // SPAN_NS
+            if k >= len(self.span_max_ns):
+                self.span_max_ns += [0] * (k + 1 - len(self.span_max_ns))
+            if late_ns > self.span_max_ns[k]:
+                self.span_max_ns[k] = late_ns
 
     def quantile_ms(self, q: float) -> float:
         """Upper edge of the bin holding the q-quantile, ms (0 without samples)."""
@@ -73,7 +85,8 @@ class Lateness:
         return {"writes": self.n, "late_p50_ms": self.quantile_ms(0.5), "late_p99_ms": self.quantile_ms(0.99),
                 "late_p999_ms": self.quantile_ms(0.999), "late_max_ms": self.max_ns * 1e-6,
                 "late_over_1ms": int(self.bins[1_000_000 // BIN_NS:].sum()),
-                "late_over_5ms": int(self.bins[5_000_000 // BIN_NS:].sum())}
+                "late_over_5ms": int(self.bins[5_000_000 // BIN_NS:].sum()),
+                "late_max_ms_per_10_s": [round(v * 1e-6, 2) for v in self.span_max_ns]}
 
 
 def _chunked(events: Iterable[SimEvent]) -> Iterator[list[SimEvent]]:
@@ -298,7 +311,7 @@ class Pacer:
                     control(t_ns, item)
                     continue
                 if item.port != TRUTH:
-                    self.lateness.add(self.clock() - t_ns)
+                    self.lateness.add(self.clock() - t_ns, t_ns)
                 deliver(item)
                 if t_ns >= next_poll:
                     next_poll = t_ns + poll_ns

@@ -115,6 +115,16 @@ def test_the_lateness_histogram_quantiles():
     assert s["writes"] == 1001 and s["late_max_ms"] == 250.0
     assert abs(s["late_p50_ms"] - 0.5) <= BIN_NS * 1e-6 + 1e-9 and s["late_over_5ms"] == 1
     assert s["late_p99_ms"] <= 1.0 + BIN_NS * 1e-6
+    assert s["late_max_ms_per_10_s"] == []                         # no event times given
+
+
+def test_the_lateness_maximum_per_10_s_of_event_time():
+    late = Lateness()
+    t0 = 5_000_000_000
+    for k, late_ms in ((0, 1.0), (3, 7.0), (9, 2.0), (10, 0.5), (31, 40.0), (39, 3.0)):   # event time, s
+        late.add(round(late_ms * 1e6), t0 + k * 1_000_000_000)
+    late.add(-1_000, t0 + 12_000_000_000)                           # early: counted as 0
+    assert late.summary()["late_max_ms_per_10_s"] == [7.0, 0.5, 0.0, 40.0]
 
 
 def _read_until_gone(fd: int, timeout_s: float) -> tuple[int, str]:
