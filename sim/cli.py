@@ -237,7 +237,7 @@ def _realtime(src, load, path, duration, truth, pacing_json=None, config_text=No
                 print(f"sim {name}: {port.counters}", file=sys.stderr)
                 port.close()
         print("sim pacing: " + " ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
-                                        for k, v in summary.items() if not isinstance(v, list)), file=sys.stderr)
+                                        for k, v in summary.items() if isinstance(v, (int, float))), file=sys.stderr)
         if pacing_json:
             Path(pacing_json).write_text(json.dumps(summary) + "\n")
     return 0

@@ -86,7 +86,8 @@ class Lateness:
                 "late_p999_ms": self.quantile_ms(0.999), "late_max_ms": self.max_ns * 1e-6,
                 "late_over_1ms": int(self.bins[1_000_000 // BIN_NS:].sum()),
                 "late_over_5ms": int(self.bins[5_000_000 // BIN_NS:].sum()),
-                "late_max_ms_per_10_s": [round(v * 1e-6, 2) for v in self.span_max_ns]}
+                "late_max_ms_per_10_s": [round(v * 1e-6, 2) for v in self.span_max_ns],
+                "late_spans_from_ns": self.t_first_ns}
 
 
 def _chunked(events: Iterable[SimEvent]) -> Iterator[list[SimEvent]]:

@@ -14,7 +14,8 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 
 
-def _free_port() -> int:
+def free_loopback_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -22,7 +23,26 @@ def _free_port() -> int:
 
 @pytest.fixture
 def free_port():
-    return _free_port
+    return free_loopback_port
+
+
+def config_file(d: Path, imu_port: str, zenoh_port: int, extra: str = "", device_id: str = "test") -> Path:
+    """D/compass.toml: a daemon config on IMU_PORT, listening on ZENOH_PORT, recorder and state in
+    D, plus EXTRA."""
+    path = d / "compass.toml"
+    path.write_text(textwrap.dedent(f"""\
+        device_id = "{device_id}"
+        [zenoh]
+        listen = ["tcp/127.0.0.1:{zenoh_port}"]
+        [imu]
+        port = "{imu_port}"
+        setup = "leveled"
+        [recorder]
+        dir = "{d / 'rec'}"
+        [state]
+        dir = "{d / 'state'}"
+        """) + textwrap.dedent(extra))
+    return path
 
 
 @pytest.fixture
@@ -30,29 +50,12 @@ def write_config(tmp_path):
     """write_config(imu_port, zenoh_port, extra="") -> path of a daemon config under tmp_path."""
 
     def write(imu_port: str, zenoh_port: int, extra: str = "", device_id: str = "test") -> Path:
-        path = tmp_path / "compass.toml"
-        path.write_text(textwrap.dedent(f"""\
-            device_id = "{device_id}"
-            [zenoh]
-            listen = ["tcp/127.0.0.1:{zenoh_port}"]
-            [imu]
-            port = "{imu_port}"
-            setup = "leveled"
-            [recorder]
-            dir = "{tmp_path / 'rec'}"
-            [state]
-            dir = "{tmp_path / 'state'}"
-            """) + textwrap.dedent(extra))
-        return path
+        return config_file(tmp_path, imu_port, zenoh_port, extra, device_id)
 
     return write
 
 
-@pytest.fixture
-def compass():
-    """compass(*args, env=None, **popen_kw) -> Popen of `python -m service.cli ARGS`; killed at teardown."""
-    procs = []
-
+def _starter(procs: list):
     def start(*args, env=None, **kw):
         full_env = dict(os.environ)
         full_env.pop("NOTIFY_SOCKET", None)
@@ -65,8 +68,27 @@ def compass():
         procs.append(p)
         return p
 
-    yield start
+    return start
+
+
+def _kill(procs: list) -> None:
     for p in procs:
         if p.poll() is None:
             p.kill()
             p.wait()
+
+
+@pytest.fixture
+def compass():
+    """compass(*args, env=None, **popen_kw) -> Popen of `python -m service.cli ARGS`; killed at teardown."""
+    procs = []
+    yield _starter(procs)
+    _kill(procs)
+
+
+@pytest.fixture(scope="module")
+def compass_module():
+    """As ``compass``, for a module-scoped fixture (one run that several tests judge)."""
+    procs = []
+    yield _starter(procs)
+    _kill(procs)

@@ -154,9 +154,9 @@ def faults_toml(faults) -> str:
 
 def keep_attitude(kind: str, msg: dict):
     """For :class:`Subscription` ``keep``: attitude samples as (t_mono_ns, yaw_deg,
-    sigma_yaw_deg, source) tuples (a long run publishes hundreds of thousands); others whole."""
+    sigma_yaw_deg, source, seq) tuples (a long run publishes hundreds of thousands); others whole."""
     if kind == "attitude":
-        return msg["t_mono_ns"], msg["yaw_deg"], msg["sigma_yaw_deg"], msg["source"]
+        return msg["t_mono_ns"], msg["yaw_deg"], msg["sigma_yaw_deg"], msg["source"], msg["seq"]
     return msg
 
 
@@ -176,7 +176,7 @@ class SimDaemon:
     def start(self) -> SimDaemon:
         self._err = {n: open(self.d / f"{n}.stderr", "w") for n in ("sim", "daemon")}
         self.sim = self._compass("sim", "--scenario", self.scenario, "--truth", self.truth_path,
-                                 stderr=self._err["sim"])
+                                 "--pacing-json", self.d / "pacing.json", stderr=self._err["sim"])
         wait_ready(self.sim)
         self.daemon = self._compass("run", "--config", self.config, stderr=self._err["daemon"])
         self.sub = Subscription(self.zenoh_port, self.key, keep=keep_attitude)
@@ -238,6 +238,14 @@ class SimDaemon:
 
     def truth(self) -> Truth:
         return read_truth(self.truth_path)
+
+    def pacing(self) -> dict | None:
+        """The simulator's own figures of how late its bytes left (sim/pacing.py, written at
+        its exit); None if it wrote none."""
+        try:
+            return json.loads((self.d / "pacing.json").read_text())
+        except (OSError, ValueError):
+            return None
 
     def samples(self, kind: str) -> list:
         """What the subscriber received of KIND so far ("status", "attitude", "fix")."""

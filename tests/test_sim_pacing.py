@@ -125,6 +125,7 @@ def test_the_lateness_maximum_per_10_s_of_event_time():
         late.add(round(late_ms * 1e6), t0 + k * 1_000_000_000)
     late.add(-1_000, t0 + 12_000_000_000)                           # early: counted as 0
     assert late.summary()["late_max_ms_per_10_s"] == [7.0, 0.5, 0.0, 40.0]
+    assert late.summary()["late_spans_from_ns"] == t0
 
 
 def _read_until_gone(fd: int, timeout_s: float) -> tuple[int, str]:
