@@ -34,7 +34,6 @@ plain counters; the payloads are built in the service (``service.payloads``).
 
 from __future__ import annotations
 
-import datetime as _dt
 import math
 from collections import deque
 
@@ -48,13 +47,13 @@ from core.gnss.engine import GnssEngine
 from core.gnss.ephemeris_state import SavedEphemerides
 from core.gnss.fix_records import AttitudeHint, FixEvent
 from core.gnss.fusion_params import FusionParams
+from core.gnss.timescales import gps_datetime
 from core.gyro_outage import GyroOutage, gnss_only_sample
 from core.magcal import MagCalibration
 from core.wmm import local_field
 
-__all__ = ["SyncLink", "Fusion", "gps_datetime"]
+__all__ = ["SyncLink", "Fusion"]
 
-_GPS_EPOCH = _dt.datetime(1980, 1, 6)
 DEG = math.pi / 180.0
 
 
@@ -78,10 +77,6 @@ class SyncLink:
 def _lost_reason(ev: FixEvent) -> str:
     """Why an epoch gives no usable GNSS heading (for the aiding switch's status)."""
     return ev.reason or "; ".join(f"{flag}: {why}" for flag, why in ev.integrity) or f"state {ev.state}"
-
-
-def gps_datetime(week: int, tow_s: float) -> _dt.datetime:
-    return _GPS_EPOCH + _dt.timedelta(seconds=week * SECONDS_PER_WEEK + tow_s)
 
 
 class Fusion:

@@ -25,7 +25,7 @@ import math
 from core.attitude import AttitudeSample
 from core.gnss.fix_records import FixEvent, IntegrityEvent
 from core.gnss.signals import SYSTEM_NAMES
-from core.gnss.timescales import gps_minus_utc_s
+from core.gnss.timescales import GPS_EPOCH, gps_minus_utc_s
 
 __all__ = ["SCHEMAS", "attitude_payload", "fix_payload", "status_header", "status_payload",
            "fusion_status", "gps_time", "to_json"]
@@ -37,7 +37,6 @@ SCHEMAS = {"attitude": ("compass.attitude", 1), "fix": ("compass.fix", 2),
            "status": ("compass.status", 1)}
 
 WEEK_US = 604_800_000_000
-_GPS_EPOCH = _dt.datetime(1980, 1, 6)
 _NO_GPS_TIME = {"gps_week": None, "gps_tow_s": None, "utc": None}
 
 
@@ -67,7 +66,7 @@ def _utc_date(day: int, _cache: dict = {}) -> str:
     if text is None:
         if len(_cache) > 64:
             _cache.clear()
-        text = _cache[day] = (_GPS_EPOCH + _dt.timedelta(days=day)).strftime("%Y-%m-%dT")
+        text = _cache[day] = (GPS_EPOCH + _dt.timedelta(days=day)).strftime("%Y-%m-%dT")
     return text
 
 

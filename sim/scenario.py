@@ -30,6 +30,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from core.gnss.timescales import GPS_EPOCH
 from core.params import check
 from service.config import build
 from sim.constellation import Obstruction
@@ -38,7 +39,6 @@ from sim.gnss import GnssParams
 from sim.sensors import AccelParams, BridgeClockParams, GyroParams, MagParams
 from sim.trajectory import AXES
 
-GPS_EPOCH = dt.datetime(1980, 1, 6)
 
 
 def parse_gpst(text: str) -> dt.datetime:

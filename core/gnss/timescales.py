@@ -59,10 +59,16 @@ LEAP_SECONDS = (
     (_dt.date(1999, 1, 1), 13), (_dt.date(2006, 1, 1), 14), (_dt.date(2009, 1, 1), 15),
     (_dt.date(2012, 7, 1), 16), (_dt.date(2015, 7, 1), 17), (_dt.date(2017, 1, 1), 18),
 )
-_GPS_EPOCH_DAY = _dt.date(1980, 1, 6)
+GPS_EPOCH = _dt.datetime(1980, 1, 6)       # 1980-01-06 00:00 (GPS week 0, second 0), naive
+_GPS_EPOCH_DAY = GPS_EPOCH.date()
 # GPS seconds (since the GPS epoch) from which each offset applies: the inserted second itself
 # (23:59:60 UTC) already has the new offset, so it reads as a second 23:59:59
 _LEAP_FROM_GPS_S = tuple(((d - _GPS_EPOCH_DAY).days * 86400 + n - 1, n) for d, n in LEAP_SECONDS)
+
+
+def gps_datetime(week: int, tow_s: float) -> _dt.datetime:
+    """GPS time as a (naive) calendar datetime on the GPS time scale (no leap seconds)."""
+    return GPS_EPOCH + _dt.timedelta(seconds=week * 604800 + tow_s)
 
 
 def gps_minus_utc_s(gps_s: float) -> int:

@@ -38,13 +38,12 @@ from core.constants import SECONDS_PER_WEEK
 from core.frames import GnssEpoch, KeplerEphemeris, KlobucharIono, SatObservation
 from core.gnss.orbit import EphemerisStore
 from core.gnss.signals import PREFERRED_SIGNALS, canonical_signal
-from core.gnss.timescales import BDT_TO_GPST_S, normalize
+from core.gnss.timescales import BDT_TO_GPST_S, GPS_EPOCH, normalize
 
 __all__ = ["RinexError", "RinexObs", "RinexNav", "read_obs", "read_nav", "gps_time_from_calendar",
            "ura_index_from_m"]
 
 NAN = math.nan
-_GPS_EPOCH = _dt.datetime(1980, 1, 6)
 _OBS_SYSTEMS = tuple(PREFERRED_SIGNALS)       # G E C J R
 _NAV_SYSTEMS = ("G", "E", "C", "J")
 _L1_TYPES_V2 = ("C1", "L1", "D1", "S1")
@@ -90,7 +89,7 @@ class RinexNav:
 def gps_time_from_calendar(year: int, month: int, day: int, hour: int, minute: int,
                            second: float) -> tuple[int, float]:
     """Calendar date in the GPS time scale -> (full GPS week, seconds of week)."""
-    d = _dt.datetime(year, month, day, hour, minute) - _GPS_EPOCH
+    d = _dt.datetime(year, month, day, hour, minute) - GPS_EPOCH
     total = d.days * 86400.0 + d.seconds + second
     week = int(total // SECONDS_PER_WEEK)
     return week, total - week * SECONDS_PER_WEEK
