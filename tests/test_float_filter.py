@@ -17,12 +17,16 @@ L_M = 0.5
 PRNS = ["G02", "G05", "G07", "G11", "G13", "G17", "G20", "G24", "G28"]
 
 
+# the measurement errors these tests draw are white; the default filter assumes multipath memory
+WHITE = dict(code_correlation_s=0.0, phase_correlation_s=0.0)
+
+
 @pytest.mark.parametrize("motion", [0.01, 2.0])
 def test_nis_and_nees_are_chi_square(motion):
     """Monte Carlo: truth r drawn from the filter's prior and random walk. NIS/dof averages to 1
     over all updates; NEES/dim of r and of the ambiguities, across independent runs at fixed
     epochs, average to 1 (the chi-square of a consistent filter)."""
-    p = FloatFilterParams(baseline_length_m=L_M, motion_lengths_per_s=motion)
+    p = FloatFilterParams(**WHITE, baseline_length_m=L_M, motion_lengths_per_s=motion)
     nis, nees_a, nees_r = [], [], []
     for run in range(40):
         rng = np.random.default_rng(100 + run)
@@ -47,7 +51,7 @@ def test_nis_and_nees_are_chi_square(motion):
 
 def test_phase_only_and_static_convergence():
     rng = np.random.default_rng(2)
-    ff = FloatFilter(FloatFilterParams(baseline_length_m=L_M, motion_lengths_per_s=0.0, use_code=False))
+    ff = FloatFilter(FloatFilterParams(**WHITE, baseline_length_m=L_M, motion_lengths_per_s=0.0, use_code=False))
     amb_sd = {q: int(rng.integers(-50, 50)) for q in PRNS}
     r = np.array([0.3, -0.35, 0.1])
     for k in range(0, 3000, 10):                       # geometry change makes r observable
@@ -63,7 +67,7 @@ def test_reference_change_is_a_reparameterisation():
     rng = np.random.default_rng(5)
     amb_sd = {q: int(rng.integers(-50, 50)) for q in PRNS}
     r = np.array([0.2, 0.4, -0.1])
-    fa, fb = FloatFilter(FloatFilterParams(baseline_length_m=L_M)), FloatFilter(FloatFilterParams(baseline_length_m=L_M))
+    fa, fb = FloatFilter(FloatFilterParams(**WHITE, baseline_length_m=L_M)), FloatFilter(FloatFilterParams(**WHITE, baseline_length_m=L_M))
     m, k = PRNS[0], PRNS[3]
     for t in range(20):
         state = rng.bit_generator.state
@@ -98,7 +102,7 @@ def test_rising_setting_and_slips():
     rng = np.random.default_rng(9)
     amb_sd = {q: int(rng.integers(-50, 50)) for q in PRNS}
     r = np.array([0.1, 0.2, 0.3])
-    ff = FloatFilter(FloatFilterParams(baseline_length_m=L_M, motion_lengths_per_s=0.01))
+    ff = FloatFilter(FloatFilterParams(**WHITE, baseline_length_m=L_M, motion_lengths_per_s=0.01))
     ref = PRNS[0]
     for t in range(30):
         ff.update(make_dd(float(t), PRNS[1:-1], ref, r, amb_sd, rng))
@@ -133,7 +137,7 @@ def test_integer_hooks_and_reset():
     rng = np.random.default_rng(4)
     amb_sd = {q: int(rng.integers(-50, 50)) for q in PRNS}
     r = np.array([-0.2, 0.4, 0.05])
-    ff = FloatFilter(FloatFilterParams(baseline_length_m=L_M, motion_lengths_per_s=0.05))
+    ff = FloatFilter(FloatFilterParams(**WHITE, baseline_length_m=L_M, motion_lengths_per_s=0.05))
     for t in range(40):
         dd = make_dd(float(t), PRNS[1:], PRNS[0], r, amb_sd, rng)
         ff.update(dd)
@@ -156,7 +160,7 @@ def test_integer_hooks_and_reset():
 def test_time_handling_and_params():
     rng = np.random.default_rng(1)
     amb_sd = {q: 0 for q in PRNS}
-    ff = FloatFilter(FloatFilterParams(baseline_length_m=L_M, max_dt_s=10.0))
+    ff = FloatFilter(FloatFilterParams(**WHITE, baseline_length_m=L_M, max_dt_s=10.0))
     ff.update(make_dd(0.0, PRNS[1:], PRNS[0], np.zeros(3), amb_sd, rng))
     ff.update(make_dd(100.0, PRNS[1:], PRNS[0], np.zeros(3), amb_sd, rng))
     assert ff.events == {"added": 1}                   # restarted after the 100 s pause
@@ -182,7 +186,7 @@ MIXED_REFS = {"G": "G13", "E": "E19", "C": "C09", "J": "J02"}
 def test_several_systems_are_chi_square():
     """Rows of four systems, each against its own reference, two wavelengths (B1I 0.192 m): the
     same NIS/NEES consistency as one system (exact statistics, block-diagonal covariance)."""
-    p = FloatFilterParams(baseline_length_m=L_M, motion_lengths_per_s=0.01)
+    p = FloatFilterParams(**WHITE, baseline_length_m=L_M, motion_lengths_per_s=0.01)
     rows = [q for q in MIXED if q not in MIXED_REFS.values()]
     nis, nees_a = [], []
     for run in range(20):
@@ -210,7 +214,7 @@ def test_reference_change_in_one_system_leaves_the_others():
     rng = np.random.default_rng(8)
     amb_sd = {q: int(rng.integers(-50, 50)) for q in MIXED + ["E33"]}
     r = np.array([0.2, 0.4, -0.1])
-    fa, fb = FloatFilter(FloatFilterParams(baseline_length_m=L_M)), FloatFilter(FloatFilterParams(baseline_length_m=L_M))
+    fa, fb = FloatFilter(FloatFilterParams(**WHITE, baseline_length_m=L_M)), FloatFilter(FloatFilterParams(**WHITE, baseline_length_m=L_M))
     refs_b = dict(MIXED_REFS, E="E04")
     for t in range(14):
         state = rng.bit_generator.state

@@ -44,9 +44,13 @@ class FloatFilterParams:
     sigma_ambiguity_init_cyc: float = 1e3   # diffuse prior of a new ambiguity (>> 2 l / lambda)
     sigma_ambiguity_rw_cyc: float = 0.0     # ambiguity random walk per sqrt(s) (0: constant)
     use_code: bool = True                   # code DDs in the update (phase only if False)
-    code_correlation_s: float = 0.0         # code error correlation time tau (0: white); the
-    #                                         code covariance is inflated by (1+rho)/(1-rho),
-    #                                         rho = exp(-dt/tau), the effective-sample-size factor
+    code_correlation_s: float = 100.0       # code error correlation time tau (0: white); from the
+    #                                         second update on the code covariance is inflated by
+    #                                         (1+rho)/(1-rho), rho = exp(-dt/tau), the
+    #                                         effective-sample-size factor of an AR(1) mean
+    phase_correlation_s: float = 100.0      # the same for the phase errors (multipath): the
+    #                                         change of geometry over minutes determines the
+    #                                         ambiguities only as well as the phase errors decorrelate
     max_dt_s: float = 30.0                  # a longer pause restarts the filter
 
     def __post_init__(self):
@@ -56,6 +60,16 @@ class FloatFilterParams:
         check(0.0 <= self.sigma_ambiguity_rw_cyc <= 10.0, "sigma_ambiguity_rw_cyc", "0..10 cycles")
         check(0.0 < self.max_dt_s <= 3600.0, "max_dt_s", "0..3600 s")
         check(0.0 <= self.code_correlation_s <= 600.0, "code_correlation_s", "0..600 s")
+        check(0.0 <= self.phase_correlation_s <= 600.0, "phase_correlation_s", "0..600 s")
+
+
+def _inflation(tau_s: float, dt_s: float, first: bool) -> float:
+    """Factor on a measurement covariance for errors correlated over ``tau_s`` (0: white): 1 at
+    the first update, then ``(1 + rho) / (1 - rho)``, ``rho = exp(-dt / tau)``."""
+    if tau_s <= 0.0 or first:
+        return 1.0
+    rho = math.exp(-dt_s / tau_s)
+    return (1.0 + rho) / (1.0 - rho)
 
 
 class FloatFilter:
@@ -176,6 +190,7 @@ class FloatFilter:
         if gone:
             self._count("removed")
             self.reset_ambiguities(gone)
+        first = self.updates == 0 or self.t_s is None     # nothing to be correlated with yet
         dt = p.max_dt_s if self.t_s is None else t - self.t_s
         if self.t_s is not None:
             self._predict(dt)
@@ -213,14 +228,10 @@ class FloatFilter:
             h = np.vstack([h_phase, np.hstack([dd.wavelength_m[:, None] * h_r, np.zeros((n, n))])])
             z = np.concatenate([dd.phase_cyc, dd.code_m])
             r_cov = np.zeros((2 * n, 2 * n))
-            r_cov[:n, :n] = dd.cov_phase_cyc2
-            inflate = 1.0
-            if p.code_correlation_s > 0.0:
-                rho = math.exp(-dt / p.code_correlation_s)
-                inflate = (1.0 + rho) / (1.0 - rho)
-            r_cov[n:, n:] = dd.cov_code_m2 * inflate
+            r_cov[:n, :n] = dd.cov_phase_cyc2 * _inflation(p.phase_correlation_s, dt, first)
+            r_cov[n:, n:] = dd.cov_code_m2 * _inflation(p.code_correlation_s, dt, first)
         else:
-            h, z, r_cov = h_phase, dd.phase_cyc, dd.cov_phase_cyc2
+            h, z, r_cov = h_phase, dd.phase_cyc, dd.cov_phase_cyc2 * _inflation(p.phase_correlation_s, dt, first)
         y = z - h @ self.x
         s = h @ self.P @ h.T + r_cov
         s_chol = np.linalg.cholesky(s)
