@@ -14,7 +14,8 @@ random yaw and pitch within +-5 deg of level. Two kinds of windows:
 * ``none``: no constraint at all (the paper's original LAMBDA, diffuse baseline prior), the same
   rule: single-epoch plain LAMBDA at 20 cm.
 
-For each (ratio_min, alpha) the table gives accepted-correct / accepted-wrong in % of epochs.
+For each (max_fail_prob, alpha_fix) the table gives accepted-correct / accepted-wrong in % of
+epochs; the window centres enter as the fixer's Gaussian priors (sigma 2 deg yaw, 1 deg pitch).
 """
 
 from __future__ import annotations
@@ -73,8 +74,8 @@ def run(trials: int, seed: int, grid, sats=(6, 7, 8, 9)):
                 dy = rng.uniform(-15, 15) * D if kind == "good" else rng.choice([-1, 1]) * rng.uniform(60, 120) * D
                 hint = AttitudeHint(0, yaw + dy, 2 * D, pitch + rng.uniform(-7.5, 7.5) * D, 1 * D)
                 cases.append((dd, n_true, hint))
-            for ratio, alpha in grid:
-                p = FusionParams(ratio_min=ratio, alpha_fix=alpha)
+            for pf, alpha in grid:
+                p = FusionParams(max_fail_prob=pf, alpha_fix=alpha)
                 cons = "none" if kind == "none" else "length+pitch+yaw"
                 ok = bad = 0
                 for dd, n_true, hint in cases:
@@ -84,7 +85,7 @@ def run(trials: int, seed: int, grid, sats=(6, 7, 8, 9)):
                             ok += 1
                         else:
                             bad += 1
-                rows.append((kind, k, ratio, alpha, 100.0 * ok / trials, 100.0 * bad / trials))
+                rows.append((kind, k, pf, alpha, 100.0 * ok / trials, 100.0 * bad / trials))
     return rows
 
 
@@ -93,9 +94,9 @@ def main(argv=None) -> int:
     ap.add_argument("--trials", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=11)
     a = ap.parse_args(argv)
-    grid = [(r, al) for r in (2.0, 3.0, 5.0) for al in (1e-1, 1e-2, 1e-3, 1e-4)]
+    grid = [(pf, al) for pf in (1e-2, 1e-4, 1e-6) for al in (1e-2, 1e-3)]
     rows = run(a.trials, a.seed, grid)
-    print("| window | satellites | " + " | ".join(f"ratio {r:g}, alpha {al:g}" for r, al in grid) + " |")
+    print("| window | satellites | " + " | ".join(f"p_fail {pf:g}, alpha {al:g}" for pf, al in grid) + " |")
     print("|---|---|" + "---|" * len(grid))
     for kind in ("good", "bad", "none"):
         for k in sorted({r[1] for r in rows}):

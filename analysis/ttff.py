@@ -87,9 +87,9 @@ def add_arguments(p):
                                   "or dataset TOML (datasets/*.toml)")
     p.add_argument("--constraints", choices=CONSTRAINT_SETS, action="append",
                    help="constraint set (repeatable; default: all four, one table)")
-    p.add_argument("--dl-m", type=float, help="baseline length tolerance (default: the configuration's, 0.05)")
-    p.add_argument("--dtheta-deg", type=float, help="pitch window half-width (default 15)")
-    p.add_argument("--dpsi-deg", type=float, help="yaw window half-width (default 30)")
+    p.add_argument("--dl-m", type=float, help="least half-width of the length shell (default: the configuration's, 0.05)")
+    p.add_argument("--max-fail-prob", type=float,
+                   help="accept a fix only with p_fail at most this (default: the configuration's, 1e-4)")
     p.add_argument("--truth", help="truth file of a recording (default: truth.jsonl beside it)")
     p.add_argument("--config", default="config/sim.toml",
                    help="configuration whose [fusion] [gnss_dd] [gnss_float] [attitude] sections apply to "
@@ -368,6 +368,7 @@ class StartResult:
     wrong10: bool = False
     integrity_rejected: bool = False
     ratio: float = math.nan
+    p_fail: float = math.nan
     length_m: float = math.nan
     yaw_err_deg: float = math.nan          # fixed yaw minus the truth baseline's yaw
 
@@ -382,7 +383,7 @@ def run_start(exp: Experiment, constraints: str, k: int) -> StartResult:
         if ev.accepted:
             wrong, wrong10, length, yaw_err = judge(ep, ev.candidate, ep.dd)
             return StartResult(k, exp.epochs[k].t_s, True, (j - k + 1) * exp.dt_s, bool(wrong), bool(wrong10),
-                               bool(ev.integrity), float(ev.ratio), float(length), float(yaw_err))
+                               bool(ev.integrity), float(ev.ratio), float(ev.p_fail), float(length), float(yaw_err))
     return StartResult(k, exp.epochs[k].t_s, False)
 
 
@@ -449,15 +450,15 @@ def summarize(constraints: str, res: list[StartResult], exp: Experiment) -> dict
     p = exp.params
     yaw = np.array([r.yaw_err_deg for r in fixed if math.isfinite(r.yaw_err_deg)])
     return {"constraints": constraints, "starts": len(res), "fixes": len(fixed),
-            "first_epoch_correct": int(sum(r.ttff_s <= exp.dt_s + 1e-9 and not r.wrong for r in fixed)),
+            "first_epoch_fixes": int(sum(r.ttff_s <= exp.dt_s + 1e-9 and not r.wrong for r in fixed)),
             "wrong_fixes": int(sum(r.wrong for r in fixed)),
             "wrong_fixes_length_10pct": int(sum(r.wrong10 for r in fixed)),
             "mean_ttff_s": round(float(np.mean(t)), 4) if t else None,
             "max_ttff_s": round(float(np.max(t)), 4) if t else None,
             "integrity_rejected": int(sum(r.integrity_rejected for r in fixed)),
+            "mean_p_fail": float(f"{np.mean([r.p_fail for r in fixed]):.3g}") if fixed else None,
+            "max_fail_prob": p.max_fail_prob,
             "dl_m": p.dlength_m if constraints != "none" else None,
-            "dtheta_deg": p.dpitch_deg if "pitch" in constraints else None,
-            "dpsi_deg": p.dyaw_deg if "yaw" in constraints else None,
             "yaw_error_rms_deg": round(float(np.sqrt(np.mean(yaw ** 2))), 4) if yaw.size else None,
             "yaw_error_max_deg": round(float(np.max(np.abs(yaw))), 4) if yaw.size else None,
             "satellites_by_system": satellites_by_system(exp)}
@@ -505,9 +506,9 @@ def plot(path: str, exp: Experiment, results: dict[str, list[StartResult]]) -> N
 
 def window_report(exp: Experiment) -> str:
     """How often the inertial estimate could centre a yaw / pitch window (its sigma within
-    ``max_window_sigma_deg``), and how far the centre was from the truth baseline's angle."""
+    ``max_prior_sigma_deg``), and how far the centre was from the truth baseline's angle."""
     p = exp.params
-    lim = math.radians(p.max_window_sigma_deg)
+    lim = math.radians(p.max_prior_sigma_deg)
     parts = []
     for ang in ("yaw", "pitch"):
         err = []
@@ -532,16 +533,17 @@ def window_report(exp: Experiment) -> str:
 def _table(rows: list[dict], exp: Experiment) -> str:
     paper = PAPER.get(exp.name, {})
     head = (f"{'constraints':<18} {'starts':>6} {'fixes':>6} {'1st ep':>6} {'wrong':>6} {'wrong10%':>8} {'mean s':>8} "
-            f"{'max s':>7} {'integ.rej':>9} {'yaw rms':>7} {'yaw max':>7}")
+            f"{'max s':>7} {'integ.rej':>9} {'p_fail':>8} {'yaw rms':>7} {'yaw max':>7}")
     if paper:
         head += "   paper: mean / fixes / wrong"
     lines = [head]
     for r in rows:
         def opt(x, w):
             return f"{x if x is not None else '-':>{w}}"
-        s = (f"{r['constraints']:<18} {r['starts']:>6} {r['fixes']:>6} {r['first_epoch_correct']:>6} {r['wrong_fixes']:>6} "
+        s = (f"{r['constraints']:<18} {r['starts']:>6} {r['fixes']:>6} {r['first_epoch_fixes']:>6} {r['wrong_fixes']:>6} "
              f"{r['wrong_fixes_length_10pct']:>8} {opt(r['mean_ttff_s'], 8)} {opt(r['max_ttff_s'], 7)} "
-             f"{r['integrity_rejected']:>9} {opt(r['yaw_error_rms_deg'], 7)} {opt(r['yaw_error_max_deg'], 7)}")
+             f"{r['integrity_rejected']:>9} {opt(r['mean_p_fail'], 8)} {opt(r['yaw_error_rms_deg'], 7)} "
+             f"{opt(r['yaw_error_max_deg'], 7)}")
         if r["constraints"] in paper:
             m, f, w = paper[r["constraints"]]
             s += f"   {m} / {f} / {w}"
@@ -564,10 +566,8 @@ def main(args) -> int:
     over = {}
     if args.dl_m is not None:
         over["dlength_m"] = args.dl_m
-    if args.dtheta_deg is not None:
-        over["dpitch_deg"] = args.dtheta_deg
-    if args.dpsi_deg is not None:
-        over["dyaw_deg"] = args.dpsi_deg
+    if args.max_fail_prob is not None:
+        over["max_fail_prob"] = args.max_fail_prob
     if over:
         try:
             exp.params = dataclasses.replace(exp.params, **over)
@@ -599,7 +599,7 @@ def main(args) -> int:
     else:
         print(f"TTFF {exp.name} ({exp.info.get('kind')}: {exp.info.get('file')}), {len(exp.epochs)} epochs, "
               f"epoch interval {exp.dt_s:g} s; tolerances dl = {exp.params.dlength_m} m, "
-              f"dtheta = {exp.params.dpitch_deg} deg, dpsi = {exp.params.dyaw_deg} deg")
+              f"max_fail_prob = {exp.params.max_fail_prob:g}")
         print("satellites in the double differences (mean per epoch): "
               + ", ".join(f"{k} {v:g}" for k, v in satellites_by_system(exp).items()))
         print(window_report(exp))

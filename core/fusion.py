@@ -79,6 +79,15 @@ def _lost_reason(ev: FixEvent) -> str:
     return ev.reason or "; ".join(f"{flag}: {why}" for flag, why in ev.integrity) or f"state {ev.state}"
 
 
+def _yaw_rate(rate, pitch_rad: float, roll_rad: float) -> float:
+    """d yaw / dt of ZYX Euler angles from the body rate (x, y, z; NaN = axis absent, 0 then)."""
+    wy = float(rate[1]) if math.isfinite(rate[1]) else 0.0
+    wz = float(rate[2]) if math.isfinite(rate[2]) else 0.0
+    phi = roll_rad if math.isfinite(roll_rad) else 0.0
+    th = pitch_rad if math.isfinite(pitch_rad) else 0.0
+    return (wy * math.sin(phi) + wz * math.cos(phi)) / max(math.cos(th), 1e-3)
+
+
 class Fusion:
     """The attitude loop's estimator (``service.pipeline.Estimator`` protocol): inertial filter +
     GNSS compass (module docstring).
@@ -97,7 +106,8 @@ class Fusion:
         self.on_fix = on_fix
         n = max(16, int(params.history_s * 400))
         self._h_t = np.full(n, -1, dtype=np.int64)
-        self._h = np.full((n, 4), np.nan)           # yaw, sigma_yaw, pitch, sigma_pitch
+        self._h = np.full((n, 5), np.nan)           # yaw, sigma_yaw, pitch, sigma_pitch, gyro yaw
+        self._gyro_yaw = 0.0                        # the bias-corrected gyro rate integrated (rad)
         self._h_n = 0
         self._acc = None
         self._offsets: deque = deque(maxlen=64)     # t_rx_ns - t_gps_ns of receiver a's epochs
@@ -132,16 +142,21 @@ class Fusion:
         t_ns = int(rec["t_ns"])
         if self.outage.on_gyro(t_ns):
             self._restart_inertial()
+        t_prev = self.att.t_ns if self._out is not None else -1
         out = self.att.step(t_ns, rec["rate_rps"], self._acc)      # magnetometer: via the switch
         self._acc = None
-        if out["t_ns"] < 0:
+        if out["t_ns"] < 0 or out["t_ns"] != t_ns:
             return
+        rate = rec["rate_rps"] - out["gyro_bias_rps"]               # bias-corrected body rate
+        dt = (t_ns - t_prev) * 1e-9 if t_prev >= 0 else 0.0
+        self._gyro_yaw += _yaw_rate(rate, float(out["pitch_rad"]), float(out["roll_rad"])) * dt
         i = self._h_n % len(self._h_t)
         self._h_t[i] = out["t_ns"]
-        self._h[i] = (out["yaw_rad"], out["sigma_yaw_rad"], out["pitch_rad"], out["sigma_pitch_rad"])
+        self._h[i] = (out["yaw_rad"], out["sigma_yaw_rad"], out["pitch_rad"], out["sigma_pitch_rad"],
+                      self._gyro_yaw)
         self._h_n += 1
         self._out = out
-        self._rate_rps = rec["rate_rps"] - out["gyro_bias_rps"]     # bias-corrected body rate
+        self._rate_rps = rate
 
     def on_gnss(self, frame, t_rx_ns: int) -> None:
         if self.link is None:
@@ -200,9 +215,9 @@ class Fusion:
         j = int(np.searchsorted(ts, t_ns, side="right")) - 1
         if j < 0:
             return AttitudeHint(t_ns)
-        y, sy, pt, sp = self._h[order[j]]
-        aided = self.t_last_fixed_ns is not None and t_ns - self.t_last_fixed_ns <= self.p.gnss_timeout_s * 1e9
-        return AttitudeHint(t_ns, float(y), float(sy), float(pt), float(sp), aided)
+        y, sy, pt, sp, g = self._h[order[j]]
+        aided = self.t_last_fixed_ns is not None and t_ns - self.t_last_fixed_ns <= self.p.aided_within_s * 1e9
+        return AttitudeHint(t_ns, float(y), float(sy), float(pt), float(sp), aided, float(g))
 
     # -- aiding decisions (core.aiding_switch)
     def _gnss_yaw_aiding(self, ev: FixEvent) -> None:

@@ -1,38 +1,40 @@
 """Fix acceptance and integrity monitoring of the GNSS compass (paper: "Integrity Monitoring").
 
-**Acceptance rule** (one rule, applied identically to every constraint set and to the re-fix of
-single ambiguities from the known baseline), :func:`accept_fix`: the m = 2 best integer vectors
-``a_1, a_2`` of a *complete* search (a search stopped by its node budget is never accepted) are
-accepted as ``a_1`` when both
+**Acceptance rule** (one rule for every constraint set and for the re-fix of satellites from the
+known baseline), :func:`accept_fix`: the chosen integer vector of a *complete* search (a search
+stopped by its node budget is never accepted) is accepted when both
 
-1. **absolute test** -- the best vector fits the carrier phases of this epoch: the chi-square of
-   the fixed solution's phase residuals (eqs. 25, 26: ``v = phi - a_1 - H r``, weighted by the DD
-   phase covariance, n - 3 degrees of freedom) is at most ``chi2_{1-alpha}(n - 3)``. Under the
-   correct integers it is chi-square distributed whatever constraints shaped the search, so it
-   is on one scale for every constraint set; a window that excludes the true vector leaves a
-   best feasible vector that does not fit, and this test refuses it (the ratio alone would not:
-   the second feasible vector is then far away too). It is a test of the *epoch*, not of the
-   float filter's accumulated metric: the float covariance shrinks as if phase and code errors
-   were white, so with time-correlated multipath the ILS distance of the true vector grows
-   without bound (measured on the real pair: from 12 to over 400 in 40 epochs), while the
-   per-epoch residual stays chi-square;
-2. **discrimination test** -- ``s_2 / s_1 >= ratio_min`` on the search's squared norms
-   ``s_i = ||a_hat - a_i||^2_Q``; ``inf`` when the windows leave a single feasible vector (then
-   the absolute test alone decides).
+1. **failure probability** -- ``p_fail <= max_fail_prob`` (``core.gnss.fail_prob``: the
+   probability that the length shell keeps the truth out plus the posterior probability, given
+   the float solution and the priors, that the chosen vector is wrong). This is what makes one
+   or two degrees of freedom no licence: with little redundancy many vectors fit almost as well
+   and the posterior failure probability stays high until more epochs or satellites come in;
+2. **consistency of the float** -- the chosen vector's squared norm in the float metric,
+   ``s = ||a_hat - a||^2_Q``, is at most ``chi2_{1-alpha}(n)``: under the model the true vector's
+   is chi-square with n degrees of freedom and the chosen one's is smaller. A float filter that
+   accumulated epochs of time-correlated errors (multipath) as if they were white has a
+   covariance far too small and fails it -- measured on the real pair: plain LAMBDA accepted 33
+   wrong fixes of 294 with a bootstrapped failure rate below 1e-4 and ``s`` of 35-40 for five
+   ambiguities. Every ``p_fail`` is computed from that covariance, so none is trusted then; the
+   fixer restarts the float filter instead;
+3. **absolute test** -- the chosen vector fits the carrier phases of this epoch: the
+   chi-square of the fixed solution's phase residuals (eqs. 25, 26: ``v = phi - a - H r``,
+   weighted by the DD phase covariance, n - 3 degrees of freedom) is at most
+   ``chi2_{1-alpha}(n - 3)``. The posterior assumes the model; this test refuses an epoch that
+   does not fit it (an outlier, a slip, a prior that kept the truth out). It is a test of the
+   *epoch*, not of the float filter's accumulated metric, whose covariance shrinks as if phase
+   and code errors were white.
 
-Why both: the ratio of a constrained search is not on the plain-ILS scale (the second-best
-*feasible* vector lies much farther than the unconstrained second best), so a ratio threshold
-alone would accept constrained fixes easily -- right when the windows hold the truth, wrong when
-they do not. The re-fix from the known baseline uses the same rule with the chi-square of its own
-float vector (``s_1``, as many degrees of freedom as ambiguities: a single epoch, no accumulation).
-The thresholds were chosen from measured failure rates on simulated data that is not used for
-the reported tables (docs/fusion.md, "Acceptance rule").
+The ratio ``s_2 / s_1`` of the two best vectors is reported, not tested: a fixed critical value
+carries no fixed failure rate (Teunissen & Verhagen 2009; Verhagen & Teunissen 2013), and on a
+constrained search it is not even on the plain-ILS scale.
 
 **Integrity checks after a fix** (paper: baseline length and redundant attitude, plus residual
 cycle-slip detection), each a pure function returning a reason or "":
 
 * :func:`check_length` -- fixed baseline length against the configured one (paper: 10 %);
-* :func:`check_attitude` -- GNSS yaw/pitch against the inertial estimate at the same instant;
+* :func:`check_attitude` -- a GNSS angle against another estimate of it (the inertial one, or an
+  attitude prior at acceptance), beyond ``max(floor, n sigma)``;
 * :func:`check_residuals` -- chi-square of the fixed solution's carrier-phase residuals
   (eqs. 25, 26), and the satellite with the largest standardised residual (a slip or a wrong
   integer shows there first).
@@ -128,34 +130,37 @@ def _chi2_limit(alpha: float, dof: int) -> float:
 @dataclass(frozen=True)
 class Acceptance:
     accepted: bool
-    ratio: float            # s_2 / s_1 (inf: a single feasible vector, or s_1 = 0)
-    chi2: float             # the absolute test statistic of the best vector (nan: none)
+    p_fail: float           # the failure probability of the chosen vector
+    chi2: float             # the absolute test statistic of the chosen vector (nan: none)
     chi2_limit: float       # chi2_{1-alpha}(dof)
     reason: str             # "" when accepted, else why not
 
 
-def accept_fix(sqnorm, complete: bool, chi2: float, dof: int, ratio_min: float,
-               alpha: float) -> Acceptance:
+def accept_fix(found: bool, complete: bool, p_fail: float, max_fail_prob: float, chi2: float,
+               dof: int, alpha: float, sqnorm: float = 0.0, n: int = 0) -> Acceptance:
     """The acceptance rule (module docstring).
 
-    ``sqnorm`` (k,) ascending squared norms of the k = 0, 1 or 2 best (feasible) vectors;
-    ``complete`` False when the search stopped on its node budget; ``chi2`` the absolute test
-    statistic of the best vector with ``dof`` degrees of freedom (dof < 1: no absolute test).
+    ``found`` False when no integer vector satisfies the constraints; ``complete`` False when the
+    search stopped on its node budget; ``p_fail`` the chosen vector's failure probability;
+    ``chi2`` its absolute test statistic with ``dof`` degrees of freedom (dof < 1: no absolute
+    test); ``sqnorm`` its squared norm in the float metric, of ``n`` ambiguities (n < 1: not
+    tested).
     """
-    s = np.asarray(sqnorm, dtype=float)
     limit = _chi2_limit(alpha, dof) if dof >= 1 else math.inf
     if not complete:
-        return Acceptance(False, math.nan, chi2, limit, "search budget exhausted")
-    if s.size == 0:
+        return Acceptance(False, p_fail, chi2, limit, "search budget exhausted")
+    if not found:
         return Acceptance(False, math.nan, math.nan, limit, "no integer vector satisfies the constraints")
-    s1 = float(s[0])
-    ratio = math.inf if (s.size < 2 or not math.isfinite(s[1]) or s1 <= 0.0) else float(s[1]) / s1
+    if n >= 1 and not sqnorm <= _chi2_limit(alpha, n):
+        return Acceptance(False, p_fail, chi2, limit,
+                          f"float solution inconsistent with its covariance (squared norm {sqnorm:.1f} > "
+                          f"{_chi2_limit(alpha, n):.1f}, {n} ambiguities)")
     if not chi2 <= limit:
-        return Acceptance(False, ratio, chi2, limit,
-                          f"best candidate does not fit the phases (chi2 {chi2:.1f} > {limit:.1f}, {dof} dof)")
-    if not ratio >= ratio_min:
-        return Acceptance(False, ratio, chi2, limit, f"ratio {ratio:.2f} < {ratio_min:g}")
-    return Acceptance(True, ratio, chi2, limit, "")
+        return Acceptance(False, p_fail, chi2, limit,
+                          f"chosen candidate does not fit the phases (chi2 {chi2:.1f} > {limit:.1f}, {dof} dof)")
+    if not p_fail <= max_fail_prob:
+        return Acceptance(False, p_fail, chi2, limit, f"failure probability {p_fail:.2g} > {max_fail_prob:g}")
+    return Acceptance(True, p_fail, chi2, limit, "")
 
 
 # ---- integrity checks after a fix -------------------------------------------------------------

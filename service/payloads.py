@@ -33,7 +33,7 @@ __all__ = ["SCHEMAS", "attitude_payload", "fix_payload", "status_header", "statu
 # payload kind (the key's last segment) -> (schema name, version). The version counts
 # incompatible changes of that payload (a field removed or renamed, its type, unit or meaning
 # changed); a field added keeps it (subscribers ignore fields they do not know).
-SCHEMAS = {"attitude": ("compass.attitude", 1), "fix": ("compass.fix", 2),
+SCHEMAS = {"attitude": ("compass.attitude", 1), "fix": ("compass.fix", 3),
            "status": ("compass.status", 1)}
 
 WEEK_US = 604_800_000_000
@@ -115,7 +115,7 @@ def attitude_payload(t_mono_ns: int, s: AttitudeSample, seq: int) -> dict:
 # ---- compass/<id>/fix ---------------------------------------------------------------------
 
 def _windows(w: dict) -> dict:
-    """The search windows (``constrained_search`` keywords, m and rad) in metres and degrees."""
+    """The search's length shell (m) and attitude priors (rad) in metres and degrees."""
     out = {}
     for k, v in w.items():
         if k.endswith("_m"):
@@ -124,9 +124,14 @@ def _windows(w: dict) -> dict:
             out["yaw0_deg"] = _yaw_deg(v, 3)
         elif k == "pitch_rad":
             out["pitch0_deg"] = _deg(v, 3)
-        else:                                          # dyaw_rad, dpitch_rad
+        else:                                          # sigma_yaw_rad, sigma_pitch_rad
             out[k[:-4] + "_deg"] = _deg(v, 3)
     return out
+
+
+def _prob(x: float) -> float | None:
+    """A probability with 3 significant digits (null: none)."""
+    return float(f"{x:.3g}") if math.isfinite(x) else None
 
 
 def fix_payload(ev: FixEvent) -> dict:
@@ -137,6 +142,8 @@ def fix_payload(ev: FixEvent) -> dict:
             "tracked_by_system": _by_system(ev.tracked_by_system),
             "refs": dict(ev.refs), "svs": list(ev.svs), "constraints": ev.constraints,
             "windows": _windows(ev.windows), "ratio": _num(ev.ratio, 3), "sqnorm": _num(ev.sqnorm, 3),
+            "p_fail": _prob(ev.p_fail), "p_window": _prob(ev.p_window), "p_ils": _prob(ev.p_ils),
+            "prior_conflict": ev.prior_conflict, "inertial_fault": ev.inertial_fault,
             "candidates_visited": ev.nodes, "search_status": ev.search_status,
             "baseline_enu_m": [_num(x, 6) for x in ev.baseline_enu_m],
             "baseline_length_m": _num(ev.length_m, 6), "sigma_baseline_length_m": _num(ev.sigma_length_m, 6),

@@ -32,8 +32,9 @@ def amb0():
     return {p: (p * 37) % 41 - 20 for p in (*PRNS, REF, 5)}
 
 
-def hint(yaw=YAW + 8 * D, pitch=PITCH - 3 * D, sigma=2 * D, aided=False):
-    return AttitudeHint(0, yaw, sigma, pitch, sigma, aided)
+def hint(yaw=YAW + 8 * D, pitch=PITCH - 3 * D, sigma=6 * D, aided=False, gyro_yaw=math.nan):
+    """An inertial estimate 8 deg / 3 deg off with an honest sigma (the offsets within 1.5 sigma)."""
+    return AttitudeHint(0, yaw, sigma, pitch, sigma, aided, gyro_yaw)
 
 
 def epochs(n, rng, amb=None, prns=PRNS, ref=REF, t0=0.0, **kw):
@@ -43,36 +44,51 @@ def epochs(n, rng, amb=None, prns=PRNS, ref=REF, t0=0.0, **kw):
 
 # ---- windows ------------------------------------------------------------------------------------
 
+COV_RP = np.diag([0.01, 0.01, 0.02]) ** 2          # primary baseline noise: 1-2 cm
+
+
 def test_search_windows():
-    p = FusionParams(widen_sigma=2.0)
-    assert search_windows(p, "none", hint()).kwargs == {}
-    w = search_windows(p, "length+pitch+yaw", hint(sigma=1 * D))
+    p = FusionParams()
+    assert search_windows(p, "none", hint(), COV_RP).kwargs == {}
+    w = search_windows(p, "length+pitch+yaw", hint(sigma=1 * D), COV_RP)
     assert w.label == "length+pitch+yaw"
-    assert w.kwargs["length_m"] == 0.2 and w.kwargs["dlength_m"] == 0.05
-    assert w.kwargs["dyaw_rad"] == pytest.approx(32 * D)           # 30 + 2 * 1 sigma
-    assert w.kwargs["dpitch_rad"] == pytest.approx(17 * D)
-    # unknown yaw, or a sigma beyond max_window_sigma_deg: that window is left out
-    assert search_windows(p, "length+pitch+yaw", hint(yaw=math.nan)).label == "length+pitch"
-    assert search_windows(p, "length+pitch+yaw", hint(sigma=90 * D)).label == "length"
-    assert search_windows(p, "length+pitch+yaw", None).label == "length"
-    # never wider than 90 deg (the eq. 12/13 slabs need it)
-    assert search_windows(FusionParams(widen_sigma=10.0), "length+pitch+yaw", hint(sigma=25 * D)).kwargs["dyaw_rad"] \
-        == pytest.approx(math.pi / 2)
+    # the shell: the configured 5 cm, widened to hold the primary baseline at the shell's share
+    # of max_fail_prob (1e-5): z = 4.42 of sqrt(radial variance + length_sigma^2)
+    u = np.array([math.sin(YAW + 8 * D) * math.cos(PITCH - 3 * D), math.cos(YAW + 8 * D) * math.cos(PITCH - 3 * D),
+                  math.sin(PITCH - 3 * D)])
+    sig = math.sqrt(u @ COV_RP @ u + 0.005 ** 2)
+    assert w.kwargs["length_m"] == 0.2 and w.kwargs["dlength_m"] == pytest.approx(max(0.05, 4.4172 * sig), rel=1e-3)
+    assert w.p_window == pytest.approx(math.erfc(w.kwargs["dlength_m"] / sig / math.sqrt(2)), rel=1e-9)
+    assert 0 < w.p_window <= 1e-5
+    assert (w.prior.yaw_rad, w.prior.sigma_yaw_rad) == (YAW + 8 * D, pytest.approx(1 * D))
+    assert (w.prior.length_m, w.prior.sigma_length_m) == (0.2, 0.005)
+    wide = search_windows(p, "length+pitch+yaw", hint(), np.eye(3) * 0.03 ** 2)      # 3 cm: wider shell
+    assert wide.kwargs["dlength_m"] == pytest.approx(4.4172 * math.sqrt(0.03 ** 2 + 0.005 ** 2), rel=1e-3)
+    # the set decides which priors; an unknown angle, or a sigma beyond max_prior_sigma_deg, none
+    assert search_windows(p, "length+pitch", hint(), COV_RP).label == "length+pitch"
+    assert search_windows(p, "length+pitch+yaw", hint(yaw=math.nan), COV_RP).label == "length+pitch"
+    assert search_windows(p, "length+pitch+yaw", hint(sigma=61 * D), COV_RP).label == "length"
+    assert search_windows(p, "length+pitch+yaw", None, COV_RP).label == "length"
+    # widened and dropped
+    assert search_windows(p, "length+pitch+yaw", hint(), COV_RP, widen=4.0).prior.sigma_yaw_rad == pytest.approx(24 * D)
+    assert search_windows(p, "length+pitch+yaw", hint(), COV_RP, use_attitude=False).label == "length"
 
 
 def test_params_validated_and_in_the_configuration():
     with pytest.raises(ParamError):
-        FusionParams(dyaw_deg=120.0)
+        FusionParams(max_prior_sigma_deg=120.0)
     with pytest.raises(ParamError):
         FusionParams(constraints="yaw")
     with pytest.raises(ParamError):
         FusionParams(dlength_m=0.3)                                   # wider than the baseline
-    cfg = from_dict({"fusion": {"baseline_length_m": 0.5, "dlength_m": 0.1, "ratio_min": 2.5}})
-    assert cfg.section("fusion").baseline_length_m == 0.5 and cfg.section("fusion").ratio_min == 2.5
-    with pytest.raises(ConfigError, match="fusion.dpitch_deg"):
-        from_dict({"fusion": {"dpitch_deg": 0.0}})
-    with pytest.raises(ConfigError, match="fusion.bogus"):
-        from_dict({"fusion": {"bogus": 1}})
+    with pytest.raises(ParamError):
+        FusionParams(max_fail_prob=0.0)
+    cfg = from_dict({"fusion": {"baseline_length_m": 0.5, "dlength_m": 0.1, "max_fail_prob": 1e-6}})
+    assert cfg.section("fusion").baseline_length_m == 0.5 and cfg.section("fusion").max_fail_prob == 1e-6
+    with pytest.raises(ConfigError, match="fusion.widen_after_epochs"):
+        from_dict({"fusion": {"widen_after_epochs": 0}})
+    with pytest.raises(ConfigError, match="fusion.ratio_min"):          # gone: no ratio test
+        from_dict({"fusion": {"ratio_min": 3.0}})
 
 
 # ---- the fixer on synthetic DDs -------------------------------------------------------------------
@@ -92,24 +108,27 @@ def test_first_epoch_fix_with_all_constraints():
 
 
 @pytest.mark.parametrize("k", [6, 8])
-def test_windows_with_and_without_the_truth(k):
-    """Random skies: windows holding the truth fix it; a yaw window 60-120 deg off (truth
-    excluded) almost never yields an accepted (necessarily wrong) fix: analysis.acceptance_rule
-    measures 0.1 % at 6 satellites."""
+def test_priors_with_and_without_the_truth(k):
+    """Random skies, one epoch: an honest inertial prior (yaw off by up to 15 deg, sigma 10 deg)
+    fixes the truth; a prior 60-120 deg off with the same sigma (a wrong inertial yaw) never
+    yields an accepted fix -- the phases outvote it and the conflict is refused, or nothing is
+    likely enough."""
     rng = np.random.default_rng(20 + k)
-    good = wrong = 0
+    good = wrong = conflicts = 0
     for _ in range(300):
         los, el = random_sky(k, rng)
         yaw = rng.uniform(0, 2 * math.pi)
         r = L * np.array([math.sin(yaw), math.cos(yaw), 0.0])
         dd, n_true = dd_epoch(los, el, r, rng)
-        ev = GnssFixer(FusionParams()).update(dd, hint(yaw=yaw + rng.uniform(-15, 15) * D, pitch=0.0))
+        h = hint(yaw=yaw + rng.uniform(-15, 15) * D, pitch=0.0, sigma=10 * D)
+        ev = GnssFixer(FusionParams()).update(dd, h)
         good += ev.fixed and ev.candidate == tuple(n_true)
-        ev = GnssFixer(FusionParams()).update(dd, hint(yaw=yaw + rng.choice([-1, 1]) * rng.uniform(60, 120) * D,
-                                                       pitch=0.0))
+        assert not (ev.accepted and ev.candidate != tuple(n_true))
+        off = yaw + rng.choice([-1, 1]) * rng.uniform(60, 120) * D
+        ev = GnssFixer(FusionParams()).update(dd, hint(yaw=off, pitch=0.0, sigma=10 * D))
         wrong += ev.accepted
-        assert not (ev.accepted and ev.candidate == tuple(n_true))
-    assert good >= 294 and wrong <= 2
+        conflicts += bool(ev.prior_conflict)
+    assert good >= (280 if k == 6 else 295) and wrong == 0 and conflicts >= 200
 
 
 def test_too_few_satellites_wait():
@@ -199,15 +218,24 @@ def test_length_integrity_rejects_a_fix_of_the_wrong_length():
     assert f.counts["rejected_length"] == len(acc)
 
 
-def test_attitude_gate_against_a_gnss_aided_inertial_yaw():
+def test_held_fix_against_the_gyro_and_an_independent_inertial_yaw():
+    """core.gnss.fix_monitor: a held fix whose yaw change disagrees with the gyro's keeps its
+    integers and blames the gyro (inertial_fault: the attitude side resets to it); against an
+    independent (not GNSS-aided) inertial yaw beyond 5 sigma a fix accepted with that prior is
+    dropped."""
     rng = np.random.default_rng(10)
+    dd = epochs(4, rng)
     f = GnssFixer(FusionParams())
-    dd = epochs(2, rng)
-    assert f.update(dd[0], hint()).fixed
-    ev = f.update(dd[1], hint(yaw=YAW + 20 * D, sigma=0.5 * D, aided=True))
-    assert ("yaw_gate" in {k for k, _ in ev.integrity})
-    assert not any(k == "yaw_gate" for k, _ in
-                   GnssFixer(FusionParams()).update(dd[1], hint(yaw=YAW + 5 * D, sigma=0.5 * D, aided=True)).integrity)
+    assert f.update(dd[0], hint(gyro_yaw=0.0)).fixed
+    ev = f.update(dd[1], hint(gyro_yaw=0.2 * D))                      # the gyro agrees
+    assert ev.fixed and not ev.inertial_fault and not ev.integrity
+    ev = f.update(dd[2], hint(gyro_yaw=50 * D, aided=True))           # a glitch of 50 deg
+    assert ev.fixed and "the gyro by +49.8 deg" in ev.inertial_fault and not ev.integrity
+    assert f.counts["inertial_fault"] == 1
+    # an independent inertial yaw 40 deg off (sigma 6 deg): the fix was accepted with its prior
+    ev = f.update(dd[3], hint(yaw=YAW + 40 * D, gyro_yaw=50 * D))
+    assert not ev.fixed and ("yaw_gate" in {k for k, _ in ev.integrity}) and f.counts["fix_lost"] == 1
+    assert ev.prior_conflict                               # searched again at once: the prior conflicts
 
 
 # ---- several systems ------------------------------------------------------------------------------
@@ -273,3 +301,45 @@ def test_losing_every_group_loses_the_fix_as_with_one_system():
     ev = f.update(make_dd(2.0, PRNS, REF, R_TRUE, amb0(), rng, ref_slip=True), hint())
     assert ("continuity", "reference satellite G20 slipped") in ev.integrity
     assert f.counts["fix_lost"] == 1
+
+
+# ---- windows that cannot trap, and the re-fix's own acceptance ------------------------------------
+
+def test_a_confidently_wrong_inertial_yaw_does_not_hold_the_search():
+    """The inertial yaw 90 deg off with a 3 deg sigma (a gyro glitch the filter believes): no
+    wrong fix is ever accepted, the refusals widen the priors and then drop them, and the true
+    integers are fixed within ``drop_after_epochs`` epochs (issue 16: the window must never be
+    what keeps the truth out)."""
+    rng = np.random.default_rng(14)
+    p = FusionParams()
+    f = GnssFixer(p)
+    fixed_at = None
+    for k, dd in enumerate(epochs(p.drop_after_epochs + 5, rng)):
+        ev = f.update(dd, hint(yaw=YAW + 90 * D, sigma=3 * D))
+        assert not (ev.accepted and ev.candidate != tuple(true_dd_amb(dd, amb0())))
+        if ev.fixed:
+            fixed_at = k
+            break
+        assert ev.reason                                   # refused, and says why
+    assert fixed_at is not None and fixed_at <= p.drop_after_epochs
+    assert f.counts.get("conflict", 0) + f.counts.get("refused", 0) == fixed_at
+
+
+def test_refix_of_a_risen_satellite_with_a_biased_phase_is_refused_and_the_fix_stands():
+    """A satellite rises with its phase half a cycle off (multipath, a half-cycle slip): the
+    re-fix from the held baseline cannot tell two integers apart, so its failure probability
+    refuses it; the held integers stay and the satellite is tried again next epoch."""
+    rng = np.random.default_rng(15)
+    amb = amb0()
+    f = GnssFixer(FusionParams())
+    for dd in epochs(2, rng, amb):
+        assert f.update(dd, hint()).fixed
+    prns2 = tuple(sorted(PRNS + (5,)))
+    dd = make_dd(2.0, prns2, REF, R_TRUE, amb, rng, slip=(5,))
+    i5 = dd.svs.index("G05")
+    dd.phase_cyc[i5] += 0.5
+    ev = f.update(dd, hint())
+    assert ev.fixed and not ev.refixed and "G05" not in f.ints and ev.n_fixed == len(PRNS)
+    assert f.counts["refix_refused"] == 1
+    ev = f.update(make_dd(3.0, prns2, REF, R_TRUE, amb, rng), hint())     # clean: fixed now
+    assert ev.fixed and ev.refixed == ("G05",) and ev.candidate == tuple(true_dd_amb(dd, amb))

@@ -33,20 +33,22 @@ def test_chi2_published_values():
 
 def test_accept_fix_cases():
     lim = stats.chi2.ppf(1 - 1e-3, 4)
-    ok = accept_fix([2.0, 9.0], True, 3.0, 4, 3.0, 1e-3)
-    assert ok.accepted and ok.ratio == pytest.approx(4.5) and ok.chi2_limit == pytest.approx(lim)
-    assert not accept_fix([2.0, 5.0], True, 3.0, 4, 3.0, 1e-3).accepted            # ratio 2.5
-    r = accept_fix([2.0, 90.0], True, lim + 0.01, 4, 3.0, 1e-3)                      # does not fit
+    # accept_fix(found, complete, p_fail, max_fail_prob, chi2, dof, alpha, sqnorm, n)
+    ok = accept_fix(True, True, 1e-6, 1e-4, 3.0, 4, 1e-3, 2.0, 7)
+    assert ok.accepted and ok.chi2_limit == pytest.approx(lim) and ok.p_fail == 1e-6
+    r = accept_fix(True, True, 2e-4, 1e-4, 3.0, 4, 1e-3, 2.0, 7)                     # too likely wrong
+    assert not r.accepted and "failure probability 0.0002 > 0.0001" in r.reason
+    r = accept_fix(True, True, 1e-6, 1e-4, lim + 0.01, 4, 1e-3, 2.0, 7)              # does not fit
     assert not r.accepted and "does not fit" in r.reason
-    r = accept_fix([2.0, 90.0], False, 1.0, 4, 3.0, 1e-3)
+    r = accept_fix(True, True, 1e-6, 1e-4, 3.0, 4, 1e-3, stats.chi2.ppf(1 - 1e-3, 7) + 0.01, 7)
+    assert not r.accepted and "float solution inconsistent" in r.reason           # float too far
+    r = accept_fix(True, False, 1e-6, 1e-4, 1.0, 4, 1e-3)
     assert not r.accepted and "budget" in r.reason
-    r = accept_fix([], True, math.nan, 4, 3.0, 1e-3)
+    r = accept_fix(False, True, math.nan, 1e-4, math.nan, 4, 1e-3)
     assert not r.accepted and "no integer vector" in r.reason
-    single = accept_fix([2.0], True, 1.0, 4, 3.0, 1e-3)                               # one feasible
-    assert single.accepted and single.ratio == math.inf
-    assert accept_fix([0.0, 1.0], True, 0.0, 4, 3.0, 1e-3).ratio == math.inf
-    # dof 0: no absolute test
-    assert accept_fix([1.0, 5.0], True, 1e9, 0, 3.0, 1e-3).accepted
+    assert not accept_fix(True, True, math.nan, 1e-4, 1.0, 4, 1e-3).accepted      # unknown p_fail
+    # dof 0 / n 0: no absolute test, no consistency test
+    assert accept_fix(True, True, 1e-6, 1e-4, 1e9, 0, 1e-3, 1e9, 0).accepted
 
 
 def _geometry(prns=(3, 7, 11, 16, 20, 24, 29), ref=5):
@@ -65,7 +67,7 @@ def test_absolute_test_false_alarm_rate_is_alpha():
     for k in range(n_trials):
         dd = make_dd(float(k), prns, ref, r, amb, rng)
         fx = solve_fixed(dd, true_dd_amb(dd, amb))
-        rejected += not accept_fix([fx.chi2, 1e9], True, fx.chi2, fx.dof, 1.0, alpha).accepted
+        rejected += not accept_fix(True, True, 0.0, 1e-4, fx.chi2, fx.dof, alpha).accepted
     # binomial 4 sigma: 200 +- 55
     assert abs(rejected - alpha * n_trials) < 4 * math.sqrt(n_trials * alpha * (1 - alpha))
 

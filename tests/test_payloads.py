@@ -68,21 +68,24 @@ def test_fix_payload_windows_and_integrity():
     ev = FixEvent(123, 2320, 116400.25, state="float", n_sats=7, refs={"G": "G13", "C": "C38"},
                   svs=("G05", "C06"), satellites_by_system={"G": 4, "C": 3}, tracked_by_system={"G": 4, "C": 3, "R": 1},
                   constraints="length+pitch+yaw",
-                  windows={"length_m": 0.2, "dlength_m": 0.05, "pitch_rad": -2 * D, "dpitch_rad": 15 * D,
-                           "yaw_rad": -1e-6, "dyaw_rad": math.pi / 2},
+                  windows={"length_m": 0.2, "dlength_m": 0.05, "sigma_length_m": 0.005, "yaw_rad": -1e-6,
+                           "sigma_yaw_rad": 21.2 * D, "pitch_rad": -2 * D, "sigma_pitch_rad": 0.08 * D},
+                  p_fail=1.23456e-7, p_window=5e-6, p_ils=0.987654,
                   baseline_enu_m=(0.1234567, 0.2, NAN), integrity=[("length", "25 % long")])
     p = fix_payload(ev)
-    assert (p["schema"], p["version"]) == ("compass.fix", 2)
+    assert (p["schema"], p["version"]) == ("compass.fix", 3)
+    assert (p["p_fail"], p["p_window"], p["p_ils"]) == (1.23e-7, 5e-6, 0.988)          # 3 digits
     assert p["satellites_by_system"] == {"gps": 4, "beidou": 3}
     assert p["tracked_by_system"] == {"gps": 4, "beidou": 3, "glonass": 1}
     assert p["refs"] == {"G": "G13", "C": "C38"} and p["svs"] == ["G05", "C06"]
-    assert p["windows"] == {"length_m": 0.2, "dlength_m": 0.05, "pitch0_deg": -2.0, "dpitch_deg": 15.0,
-                            "yaw0_deg": 0.0, "dyaw_deg": 90.0}
+    assert p["windows"] == {"length_m": 0.2, "dlength_m": 0.05, "sigma_length_m": 0.005, "yaw0_deg": 0.0,
+                            "sigma_yaw_deg": 21.2, "pitch0_deg": -2.0, "sigma_pitch_deg": 0.08}
     assert p["baseline_enu_m"] == [0.123457, 0.2, None] and p["ratio"] is None
     assert p["integrity_ok"] is False and p["integrity"] == [{"flag": "length", "reason": "25 % long"}]
     assert (p["gps_week"], p["gps_tow_s"]) == (2320, 116400.25)
     assert p["utc"] == "2024-06-24T08:19:42.250Z"          # 08:20:00.25 GPST - 18 s
     assert p["yaw_deg"] is None and p["search_s"] is None
+    assert fix_payload(FixEvent(1, 2320, 0.0))["p_fail"] is None                   # no search
 
 
 # ---- GPS time and UTC -------------------------------------------------------------------------

@@ -34,9 +34,9 @@ def _fix():
                     svs=("G05", "G07", "E11"), satellites_by_system={"G": 4, "E": 3},
                     tracked_by_system={"G": 4, "E": 3, "R": 2},
                     constraints="length+pitch+yaw",
-                    windows={"length_m": 0.2, "dlength_m": 0.05, "pitch_rad": 0.0, "dpitch_rad": 0.26,
-                             "yaw_rad": 1.0, "dyaw_rad": 0.52},
-                    ratio=5.0, sqnorm=1.2, nodes=40, search_status="ok", baseline_enu_m=(0.1, 0.17, 0.0),
+                    windows={"length_m": 0.2, "dlength_m": 0.05, "sigma_length_m": 0.005, "yaw_rad": 1.0,
+                             "sigma_yaw_rad": 0.1, "pitch_rad": 0.0, "sigma_pitch_rad": 0.02},
+                    ratio=5.0, sqnorm=1.2, p_fail=3.2e-7, p_window=1e-6, p_ils=0.4, nodes=40, search_status="ok", baseline_enu_m=(0.1, 0.17, 0.0),
                     length_m=0.2, sigma_length_m=0.004, yaw_rad=0.53, sigma_yaw_rad=0.02, pitch_rad=0.0,
                     sigma_pitch_rad=0.03, n_fixed=6, chi2=3.0, integrity=[("length", "x")])
 

@@ -67,7 +67,9 @@ def test_code_dd_agrees_with_truth(dds):
 
 
 def test_float_filter_nis_consistent(dds):
-    ff = FloatFilter(FloatFilterParams(baseline_length_m=LENGTH_M))
+    # the NIS of one-step predictions tests the white part of the model (the default filter
+    # discounts later epochs for multipath memory, which lowers it)
+    ff = FloatFilter(FloatFilterParams(baseline_length_m=LENGTH_M, code_correlation_s=0.0, phase_correlation_s=0.0))
     nis = np.array([ff.update(d) / ff.dof for d in dds])
     # A static baseline under the 2 l/s motion noise leaves 3 of 2n = 16 dof unexcited:
     # expected mean NIS/dof 13/16 = 0.81 for a correct measurement model.

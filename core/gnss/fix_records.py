@@ -21,7 +21,9 @@ class AttitudeHint:
     sigma_yaw_rad: float = math.nan
     pitch_rad: float = math.nan
     sigma_pitch_rad: float = math.nan
-    gnss_aided: bool = False       # the inertial yaw was GNSS-aided recently: tight attitude gate
+    gnss_aided: bool = False       # the inertial yaw was GNSS-aided recently (it follows the fix)
+    gyro_yaw_rad: float = math.nan  # the gyro's yaw, integrated without aiding (unwrapped): its
+    #                                changes between epochs check the GNSS yaw's
 
 
 @dataclass
@@ -39,7 +41,12 @@ class FixEvent:
     tracked_by_system: dict = field(default_factory=dict)      # system letter -> tracked by both (GLONASS too)
     constraints: str = ""                    # the windows active in this epoch's search
     windows: dict = field(default_factory=dict)      # their centres and half-widths (m, rad)
-    ratio: float = math.nan                  # s_2 / s_1 of the search
+    ratio: float = math.nan                  # s_2 / s_1 of the search (reported, not tested)
+    p_fail: float = math.nan                 # failure probability of the chosen vector (core.gnss.fail_prob)
+    p_window: float = math.nan               # of which: the length shell keeps the truth out
+    p_ils: float = math.nan                  # 1 - bootstrapped success rate of the float (strength)
+    prior_conflict: str = ""                 # the chosen vector disagrees with an attitude prior
+    inertial_fault: str = ""                 # a held, validated fix disagrees with the gyro/inertial
     sqnorm: float = math.nan                 # s_1 (squared norm of the best candidate)
     nodes: int = 0                           # candidates visited (search tree nodes)
     search_status: str = ""                  # ok | budget | none | error
@@ -73,5 +80,6 @@ class IntegrityEvent:
 
     week: int
     t_gps_s: float
-    flag: str                                # length | yaw_gate | pitch_gate | residuals | continuity
+    flag: str                                # length | yaw_gate | pitch_gate | residuals |
+    #                                          residual_window | increment | continuity
     reason: str

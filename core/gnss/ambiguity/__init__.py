@@ -6,7 +6,7 @@
 * :func:`warm_up` -- compile and run every kernel on tiny problems (call before "ready").
 """
 
-from core.gnss.ambiguity.constrained import ConstrainedResult, SearchStatus, constrained_search
+from core.gnss.ambiguity.constrained import ConstrainedResult, SearchStatus, TripleSet, constrained_search
 from core.gnss.ambiguity.params import AmbiguityParams
 from core.gnss.ambiguity.lambda_ils import (AmbiguityInputError, IlsResult, SearchBudgetExhausted,
                                             ils_search, lambda_search, ratio_test)
@@ -19,6 +19,7 @@ __all__ = [
     "IlsResult",
     "SearchBudgetExhausted",
     "SearchStatus",
+    "TripleSet",
     "constrained_search",
     "ils_search",
     "lambda_search",

@@ -179,12 +179,52 @@ def seed_store(a, G, phip, ahp, B, Hp, Qppi, cons, zr0, Kz, Lr, Dr, cand, s, st,
 
 
 @njit(nogil=True)
+def _fail(code, F, s, rp_out, rl_out, n):
+    """The kernel's return tuple for an input error (no triples)."""
+    return (code, F, s, rp_out, rl_out, 0, 0, 0, np.full(0, INF), np.full(0, INF), np.zeros((0, n)),
+            np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros((3, 3)))
+
+
+@njit(nogil=True)
+def back_transform(zrow, Zri, rest, p, r0, B, phi, Cw, Gw, Ni, yw, Frow, rp_row, rl_row):
+    """A stored leaf (inner z values, then the three primaries) as DD integers ``Frow`` with the
+    primary baseline ``rp_row`` (eq. 2) and the (weighted) LSQ baseline ``rl_row`` it implies."""
+    n = Frow.shape[0]
+    nr = rest.shape[0]
+    for j in range(nr):
+        acc = 0.0
+        for i in range(nr):
+            acc += Zri[i, j] * zrow[i]
+        Frow[rest[j]] = acc
+    for k2 in range(3):
+        Frow[p[k2]] = zrow[nr + k2]
+    for i in range(3):
+        rp_row[i] = r0[i] - (B[i, 0] * Frow[p[0]] + B[i, 1] * Frow[p[1]] + B[i, 2] * Frow[p[2]])
+    weighted = Cw.shape[0] == n
+    for i in range(n):
+        t = phi[i] - Frow[i]
+        if weighted:
+            for k2 in range(i):
+                t -= Cw[i, k2] * yw[k2]
+            t /= Cw[i, i]
+        yw[i] = t
+    g = Gw.T @ yw
+    for i in range(3):
+        rl_row[i] = Ni[i, 0] * g[0] + Ni[i, 1] * g[1] + Ni[i, 2] * g[2]
+
+
+@njit(nogil=True)
 def extended_lambda(a, Q, G, phi, p, cons, slabs, Cw, m, max_nodes, sym_rtol):
     """Extended LAMBDA. ``slabs`` (k, 5): rows (c_e, c_n, c_u, lo, hi) of linear bounds
     lo <= c^T r_p <= hi applied at the last primary; ``Cw`` lower Cholesky factor of the DD
     phase covariance for the LSQ baseline, or (0, 0) for unweighted.
 
-    Returns (status, F (m, n), s (m,), r_p (m, 3), r_lsq (m, 3), found, nodes, primary nodes).
+    Returns (status, F (m, n), s (m,), r_p (m, 3), r_lsq (m, 3), found, nodes, primary nodes,
+    and, when the length constraint collected the feasible triples (else empty): per triple the
+    squared norms of its best and second-best completions (inf: not searched, budget), its best
+    completion's DD integers (ntri, n) and the LSQ baselines of both (ntri, 3); the decorrelated conditional
+    variances of the n-3 non-primaries (nr,) and the LSQ baseline covariance (3, 3) in the DD
+    phase metric (m^2 when Cw is given)).
     """
     n = a.shape[0]
     F = np.zeros((m, n))
@@ -193,13 +233,13 @@ def extended_lambda(a, Q, G, phi, p, cons, slabs, Cw, m, max_nodes, sym_rtol):
     rl_out = np.zeros((m, 3))
     code = check_inputs(a, Q, sym_rtol)
     if code != ST_OK:
-        return code, F, s, rp_out, rl_out, 0, 0, 0
+        return _fail(code, F, s, rp_out, rl_out, n)
     for i in range(n):
         if not np.isfinite(phi[i]):
-            return ERR_NONFINITE, F, s, rp_out, rl_out, 0, 0, 0
+            return _fail(ERR_NONFINITE, F, s, rp_out, rl_out, n)
         for j in range(3):
             if not np.isfinite(G[i, j]):
-                return ERR_NONFINITE, F, s, rp_out, rl_out, 0, 0, 0
+                return _fail(ERR_NONFINITE, F, s, rp_out, rl_out, n)
     nr = n - 3
     rest = np.empty(nr, dtype=np.int64)
     c = 0
@@ -218,7 +258,7 @@ def extended_lambda(a, Q, G, phi, p, cons, slabs, Cw, m, max_nodes, sym_rtol):
     for k in range(3):
         rn *= math.sqrt(Hp[k, 0] ** 2 + Hp[k, 1] ** 2 + Hp[k, 2] ** 2)
     if not abs(det) > 1e-9 * rn:
-        return ERR_DEGENERATE_PRIMARIES, F, s, rp_out, rl_out, 0, 0, 0
+        return _fail(ERR_DEGENERATE_PRIMARIES, F, s, rp_out, rl_out, n)
     phip = np.empty(3)
     ahp = np.empty(3)
     for k in range(3):
@@ -234,7 +274,7 @@ def extended_lambda(a, Q, G, phi, p, cons, slabs, Cw, m, max_nodes, sym_rtol):
     Dp = np.empty(3)
     code = ltdl(Qpp, Lp, Dp, np.empty((3, 3)))
     if code != ST_OK:
-        return code, F, s, rp_out, rl_out, 0, 0, 0
+        return _fail(code, F, s, rp_out, rl_out, n)
     Qppi = np.empty((3, 3))
     inv3(Qpp, Qppi)
     # the rest conditioned on the primaries, decorrelated once
@@ -260,10 +300,10 @@ def extended_lambda(a, Q, G, phi, p, cons, slabs, Cw, m, max_nodes, sym_rtol):
     if nr > 0:
         code = ltdl(Qc, Lr, Dr, np.empty((nr, nr)))
         if code != ST_OK:
-            return code, F, s, rp_out, rl_out, 0, 0, 0
+            return _fail(code, F, s, rp_out, rl_out, n)
         code = reduce_z(Lr, Dr, Zr, Zri)
         if code != ST_OK:
-            return code, F, s, rp_out, rl_out, 0, 0, 0
+            return _fail(code, F, s, rp_out, rl_out, n)
     zr0 = np.zeros(nr)                           # Z^T (a_hat_r - K a_hat_p)
     Kz = np.zeros((nr, 3))                       # Z^T K
     for j in range(nr):
@@ -438,6 +478,15 @@ def extended_lambda(a, Q, G, phi, p, cons, slabs, Cw, m, max_nodes, sym_rtol):
         ils_search(zin, Lr, Dr, newdist, xp, cand, s, st, max_nodes, work)
         if st[3]:
             break
+    # Every exactly feasible triple gets its own (unpruned) search of the other n-3 ambiguities:
+    # its best and second-best completions (the posterior failure probability of the chosen
+    # vector needs every triple's best, core.gnss.fail_prob), all of them offered to the global
+    # m-best store, so the m best overall stay exact. Order: best-fitting triples first.
+    ntri_out = ntri if collect else 0
+    tri_s1 = np.full(ntri_out, INF)
+    tri_s2 = np.full(ntri_out, INF)
+    tri_z = np.zeros((ntri_out, n))
+    tri_z2 = np.zeros((ntri_out, n))
     if collect and not st[3]:
         score = np.empty(ntri)
         for t in range(ntri):
@@ -451,20 +500,40 @@ def extended_lambda(a, Q, G, phi, p, cons, slabs, Cw, m, max_nodes, sym_rtol):
                 acc += v * v
             score[t] = acc
         order = np.argsort(score)
+        loc = np.zeros((m, n))
+        locs = np.full(m, INF)
+        lst = np.zeros(4, dtype=np.int64)
         for q in range(ntri):
             t = order[q]
-            if not tri_f[t] < store_bound(s, st):
-                continue
             for i in range(3):
                 xp[i] = tri[t, i]
+            lst[0] = 0
+            lst[1] = 0
+            lst[2] = st[2]
+            lst[3] = 0
+            for i in range(m):
+                locs[i] = INF
             if nr == 0:
-                store_insert(cand, s, st, empty, 0, xp, tri_f[t])
-                continue
-            for j in range(nr):
-                zin[j] = zr0[j] + Kz[j, 0] * xp[0] + Kz[j, 1] * xp[1] + Kz[j, 2] * xp[2]
-            ils_search(zin, Lr, Dr, tri_f[t], xp, cand, s, st, max_nodes, work)
-            if st[3]:
+                store_insert(loc, locs, lst, empty, 0, xp, tri_f[t])
+            else:
+                for j in range(nr):
+                    zin[j] = zr0[j] + Kz[j, 0] * xp[0] + Kz[j, 1] * xp[1] + Kz[j, 2] * xp[2]
+                ils_search(zin, Lr, Dr, tri_f[t], xp, loc, locs, lst, max_nodes, work)
+            st[2] = lst[2]
+            if lst[3]:
+                st[3] = 1
                 break
+            sort_store(loc, locs, lst)
+            tri_s1[t] = locs[0]
+            if lst[0] > 1:
+                tri_s2[t] = locs[1]
+                for i in range(n):
+                    tri_z2[t, i] = loc[1, i]
+            for i in range(n):
+                tri_z[t, i] = loc[0, i]
+            for r in range(lst[0]):
+                if locs[r] < store_bound(s, st):            # store_insert replaces the worst
+                    store_insert(cand, s, st, loc[r], n, empty, locs[r])
     sort_store(cand, s, st)
     found = st[0]
     # back-transformation and the baselines each candidate implies
@@ -483,33 +552,25 @@ def extended_lambda(a, Q, G, phi, p, cons, slabs, Cw, m, max_nodes, sym_rtol):
     Ni = np.empty((3, 3))
     inv3(Nn, Ni)
     for c in range(found):
-        for j in range(nr):
-            acc = 0.0
-            for i in range(nr):
-                acc += Zri[i, j] * cand[c, i]
-            F[c, rest[j]] = acc
-        for k2 in range(3):
-            F[c, p[k2]] = cand[c, nr + k2]
-        for i in range(3):
-            rp_out[c, i] = r0[i] - (B[i, 0] * F[c, p[0]] + B[i, 1] * F[c, p[1]]
-                                    + B[i, 2] * F[c, p[2]])
-        for i in range(n):
-            t = phi[i] - F[c, i]
-            if weighted:
-                for k2 in range(i):
-                    t -= Cw[i, k2] * yw[k2]
-                t /= Cw[i, i]
-            yw[i] = t
-        g = Gw.T @ yw
-        for i in range(3):
-            rl_out[c, i] = Ni[i, 0] * g[0] + Ni[i, 1] * g[1] + Ni[i, 2] * g[2]
+        back_transform(cand[c], Zri, rest, p, r0, B, phi, Cw, Gw, Ni, yw, F[c], rp_out[c], rl_out[c])
+    tri_F = np.zeros((ntri_out, n))
+    tri_rl = np.zeros((ntri_out, 3))
+    tri_rl2 = np.zeros((ntri_out, 3))
+    rp_tmp = np.zeros(3)
+    f_tmp = np.zeros(n)
+    for t in range(ntri_out):
+        if tri_s1[t] < INF:
+            back_transform(tri_z[t], Zri, rest, p, r0, B, phi, Cw, Gw, Ni, yw, tri_F[t], rp_tmp, tri_rl[t])
+        if tri_s2[t] < INF:
+            back_transform(tri_z2[t], Zri, rest, p, r0, B, phi, Cw, Gw, Ni, yw, f_tmp, rp_tmp, tri_rl2[t])
     if st[3]:
         status = ST_BUDGET
     elif found == 0:
         status = ST_NONE
     else:
         status = ST_OK
-    return status, F, s, rp_out, rl_out, found, st[2], n_primary
+    return (status, F, s, rp_out, rl_out, found, st[2], n_primary, tri_s1, tri_s2, tri_F, tri_rl,
+            tri_rl2, Dr.copy(), Ni)
 
 
 KERNEL_MODULES = (_kernels, sys.modules[__name__])

@@ -90,6 +90,25 @@ class ConstrainedResult:
     nodes: int                      # visited search nodes (all levels)
     status: SearchStatus
     nodes_primary: int = 0          # of which on the three primary levels
+    triples: TripleSet | None = None   # every feasible primary triple (length constraint active)
+
+
+@dataclass(frozen=True)
+class TripleSet:
+    """Every exactly feasible primary triple of a length-constrained search with its own best
+    completion (the data ``core.gnss.fail_prob`` needs for the posterior failure probability).
+
+    With the length constraint the feasible triples are finite and each gets an unpruned search
+    of the other n - 3 ambiguities; a triple whose completion was not searched (node budget) has
+    ``sqnorm = inf``."""
+
+    sqnorm: np.ndarray              # (t,) squared norm of each triple's best completion
+    sqnorm_second: np.ndarray       # (t,) of its second best (inf: none)
+    candidates: np.ndarray          # (t, n) int64 the best completion's DD integers
+    baseline_lsq_m: np.ndarray      # (t, 3) ENU LSQ baseline of that completion
+    baseline_lsq_second_m: np.ndarray   # (t, 3) of the second best completion
+    inner_variances: np.ndarray     # (n - 3,) decorrelated conditional variances of the completions
+    cov_lsq_m2: np.ndarray          # (3, 3) covariance of the LSQ baseline (m^2; DD phase weights)
 
 
 def _window(value, tol, name_value: str, name_tol: str, tol_max: float):
@@ -202,11 +221,14 @@ def constrained_search(a_hat, Q, G_cyc_per_m, phi_dd_cyc, primary, *,
         rp, rl = _baselines(G, phi, p, F[:found].astype(np.float64), Cw)
         status = SearchStatus.BUDGET if code == K.ST_BUDGET else SearchStatus.OK
         return ConstrainedResult(F[:found], s[:found], rp, rl, int(nodes), status)
-    code, F, s, rp, rl, found, nodes, nodes_p = KC.constrained_kernel(
+    code, F, s, rp, rl, found, nodes, nodes_p, t1, t2, tF, trl, trl2, d_in, n_inv = KC.constrained_kernel(
         a, q, G, phi, p, cons, slabs, Cw, int(m), int(max_nodes), SYM_RTOL)
     raise_for_code(code)
+    triples = None
+    if cons[KC.C_USE_LEN]:
+        triples = TripleSet(t1, t2, np.rint(tF).astype(np.int64), trl, trl2, d_in, n_inv)
     return ConstrainedResult(np.rint(F[:found]).astype(np.int64), s[:found], rp[:found],
-                             rl[:found], int(nodes), SearchStatus(code), int(nodes_p))
+                             rl[:found], int(nodes), SearchStatus(code), int(nodes_p), triples)
 
 
 def _baselines(G, phi, p, F, Cw):
