@@ -36,7 +36,8 @@ def run(quick: bool = False) -> list[dict]:
     store = read_nav(d / "base.nav").ephemeris_store()
     a, b = read_obs(d / "base.obs", "a").epochs, read_obs(d / "rover.obs", "b").epochs
     params = FusionParams(baseline_length_m=0.9902)
-    hint = AttitudeHint(0, math.radians(200.0), 0.0, 0.0, 0.0)
+    # the datasets' stand-in inertial attitude (datasets/septentrio-1m.toml): priors of 10 deg / 1 deg
+    hint = AttitudeHint(0, math.radians(200.0), math.radians(10.0), 0.0, math.radians(1.0))
     rows = []
     for systems, mask in CASES:
         builder = DdBuilder(store, DdParams(systems=systems, elevation_mask_deg=mask))

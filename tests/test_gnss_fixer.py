@@ -104,6 +104,8 @@ def test_first_epoch_fix_with_all_constraints():
         assert abs(ev.yaw_rad - YAW) < 2 * D and ev.length_m == pytest.approx(L, abs=0.01)
         assert ev.search_s == 0.0 and ev.fixed_s == 0.0
         assert f.ff.ambiguities_cyc.size == 0                       # float ambiguities removed
+        # the runner-up (analysis.time_to_detect forces it): another vector of the same rows
+        assert len(ev.runner_up) == len(ev.candidate) and ev.runner_up != ev.candidate
         json.dumps(fix_payload(ev))
 
 

@@ -48,6 +48,8 @@ class FixEvent:
     prior_conflict: str = ""                 # the chosen vector disagrees with an attitude prior
     inertial_fault: str = ""                 # a held, validated fix disagrees with the gyro/inertial
     sqnorm: float = math.nan                 # s_1 (squared norm of the best candidate)
+    runner_up: tuple = ()                    # the search's best other integer vector (DD order):
+    #                                          what a wrong fix would most likely have been
     nodes: int = 0                           # candidates visited (search tree nodes)
     search_status: str = ""                  # ok | budget | none | error
     baseline_enu_m: tuple = (math.nan, math.nan, math.nan)

@@ -233,6 +233,8 @@ class GnssFixer:
             return ev
         ev.accepted = True
         ev.candidate = tuple(int(x) for x in cand)
+        ev.runner_up = next((tuple(int(x) for x in c) for c in res.candidates
+                             if tuple(int(x) for x in c) != ev.candidate), ())
         self._count("accepted")
         bad = self._checks(fx)
         if bad:
