@@ -46,7 +46,7 @@ from dataclasses import dataclass
 from core.attitude import FUSE_REJECTED, FUSE_TOO_OLD, FUSE_YAW
 from core.magcal import MagCalibration, field_dip, level_field, mag_yaw
 from core.params import check
-from core.rotation import wrap_2pi
+from core.rotation import wrap_2pi, wrap_pi
 
 GNSS_FIXED = "gnss_fixed"
 INERTIAL_MAG = "inertial_mag"
@@ -69,6 +69,8 @@ class AidingParams:
     wmm_magnitude_tol: float = 0.25      # wider tolerances against the WMM alone (sensor scale
     wmm_dip_tol_deg: float = 12.0        # and iron errors are not calibrated out there)
     learn_max_ref_sigma_deg: float = 3.0
+    mag_reset_after: int = 20            # calibrated magnetometer yaws refused in a row: the filter's
+    #                                      yaw sigma grows to cover the disagreement (2 s at 10 Hz)
 
     def __post_init__(self):
         check(self.gnss_timeout_s > 0.0, "gnss_timeout_s", "a positive number of seconds")
@@ -81,6 +83,8 @@ class AidingParams:
         for key in ("dip_tol_deg", "wmm_dip_tol_deg"):
             check(0.0 < getattr(self, key) < 90.0, key, "an angle in (0, 90) deg")
         check(self.learn_max_ref_sigma_deg > 0.0, "learn_max_ref_sigma_deg", "a positive angle")
+        check(isinstance(self.mag_reset_after, int) and self.mag_reset_after >= 1, "mag_reset_after",
+              "an integer >= 1")
 
 
 @dataclass(frozen=True, slots=True)
@@ -122,7 +126,9 @@ class AidingSwitch:
         self.source = INERTIAL_GYRO
         self.fuse_status = 0                # FUSE_* bits of the filter's last fusion via *_to_filter
         self.counts = {"gnss_accepted": 0, "gnss_lost": 0, "mag_disturbed": 0, "mag_rejected": 0,
-                       "mag_fused": 0, "mag_learned": 0, "mag_invalid": 0}
+                       "mag_fused": 0, "mag_learned": 0, "mag_invalid": 0, "yaw_resets": 0,
+                       "mag_inflations": 0}
+        self._mag_reject_run = 0            # calibrated magnetometer yaws the filter refused in a row
 
     def gnss_ok(self, t_s: float) -> bool:
         return t_s - self._t_gnss_ok <= self.p.gnss_timeout_s
@@ -283,8 +289,24 @@ class AidingSwitch:
         if d.yaw_rad is not None:
             self.fuse_status = att.fuse_mag_yaw(t_ns, d.yaw_rad, d.sigma_rad ** 2)
             if self.fuse_status & FUSE_REJECTED or not self.fuse_status & FUSE_YAW:
+                self._mag_cross_check(att, t_ns, d, float(o["yaw_rad"]))
                 d = self.mag_rejected(fs)
+            else:
+                self._mag_reject_run = 0
         return d
+
+    def _mag_cross_check(self, att, t_ns: int, d: YawAiding, filter_yaw_rad: float) -> None:
+        """The calibrated magnetometer, undisturbed, has disagreed with the inertial yaw for
+        ``mag_reset_after`` samples in a row: one of them is wrong and nothing says which, so
+        the filter's yaw variance grows by the square of the disagreement (the published sigma
+        then covers either) and the magnetometer is fused again from the next sample on."""
+        self._mag_reject_run += 1
+        if self._mag_reject_run < self.p.mag_reset_after:
+            return
+        self._mag_reject_run = 0
+        nu = wrap_pi(d.yaw_rad - filter_yaw_rad)
+        att.inflate(t_ns, nu * nu)
+        self.counts["mag_inflations"] += 1
 
     def status(self) -> dict:
         return {"source": self.source, "gnss_reason": self._gnss_reason,

@@ -42,7 +42,7 @@ import numpy as np
 from core.aiding_switch import AidingSwitch
 from core.attitude import FUSE_YAW, AttitudeFilter, AttitudeSample, sample_from_output
 from core.constants import SECONDS_PER_WEEK
-from core.frames import GnssEpoch, KeplerEphemeris
+from core.frames import FLAG_SATURATED, GnssEpoch, KeplerEphemeris
 from core.gnss.engine import GnssEngine
 from core.gnss.ephemeris_state import SavedEphemerides
 from core.gnss.fix_records import AttitudeHint, FixEvent
@@ -55,6 +55,7 @@ from core.wmm import local_field
 __all__ = ["SyncLink", "Fusion"]
 
 DEG = math.pi / 180.0
+MAX_YAW_VAR = math.pi ** 2          # beyond a 180 deg sigma the yaw is simply unknown
 
 
 class SyncLink:
@@ -116,7 +117,8 @@ class Fusion:
         self.last_fix: FixEvent | None = None
         self.mag_reference_set = False
         self.counters = {"gnss_fused": 0, "gnss_refused": 0, "fix_events": 0, "hints": 0,
-                         "ephemerides_restored": 0, "ephemerides_restored_stale": 0}
+                         "ephemerides_restored": 0, "ephemerides_restored_stale": 0,
+                         "gyro_saturated": 0}
         # the broadcast ephemerides seen (this thread's copy of what the engine gets), for the
         # state file; the ones restored from it wait for the first epoch (fit interval check)
         self._ephemerides = SavedEphemerides()
@@ -149,6 +151,8 @@ class Fusion:
             return
         rate = rec["rate_rps"] - out["gyro_bias_rps"]               # bias-corrected body rate
         dt = (t_ns - t_prev) * 1e-9 if t_prev >= 0 else 0.0
+        if int(rec["flags"]) & FLAG_SATURATED and dt > 0.0:
+            out = self._saturated(t_ns, rate, dt, out)
         self._gyro_yaw += _yaw_rate(rate, float(out["pitch_rad"]), float(out["roll_rad"])) * dt
         i = self._h_n % len(self._h_t)
         self._h_t[i] = out["t_ns"]
@@ -157,6 +161,22 @@ class Fusion:
         self._h_n += 1
         self._out = out
         self._rate_rps = rate
+
+    def _saturated(self, t_ns: int, rate, dt: float, out):
+        """A gyro sample at or beyond the device range (``FLAG_SATURATED``): the true rate is
+        unknown beyond the reading, so each axis's attitude sigma grows at once by up to the
+        reading's own magnitude times the interval (the true rate taken as up to twice the
+        reading). The yaw sigma covers the over-range turn's error from the first such sample."""
+        self.counters["gyro_saturated"] += 1
+        ry = abs(float(rate[1])) if math.isfinite(rate[1]) else 0.0
+        rz = abs(float(rate[2])) if math.isfinite(rate[2]) else 0.0
+        sy, sp = float(out["sigma_yaw_rad"]), float(out["sigma_pitch_rad"])
+        sy = sy if math.isfinite(sy) else 0.0
+        sp = sp if math.isfinite(sp) else 0.0
+        add_y = (sy + rz * dt) ** 2 - sy * sy
+        add_t = (sp + ry * dt) ** 2 - sp * sp
+        self.att.inflate(t_ns, min(add_y, MAX_YAW_VAR), min(add_t, MAX_YAW_VAR))
+        return self.att.output()
 
     def on_gnss(self, frame, t_rx_ns: int) -> None:
         if self.link is None:

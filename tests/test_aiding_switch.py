@@ -10,6 +10,7 @@ import pytest
 
 from core.aiding_switch import (GNSS_FIXED, INERTIAL_GYRO, INERTIAL_MAG, AidingParams, AidingSwitch,
                                 field_disturbance)
+from core.attitude import AttitudeFilter
 from core.magcal import MagCalibration, MagCalParams
 from core.params import ParamError
 from core.rotation import euler_to_dcm, wrap_pi
@@ -185,3 +186,35 @@ def test_source_at_ages_with_the_timeouts():
     rig.run(5.0, gnss=False)
     assert rig.sw.source_at(rig.t) == INERTIAL_MAG
     assert rig.sw.source_at(rig.t + p.mag_timeout_s + 0.01) == INERTIAL_GYRO   # magnetometer went quiet
+
+
+def test_calibrated_magnetometer_disagreeing_with_the_filter_inflates_its_yaw_sigma():
+    """The magnetometer cross-check (issue 16): calibrated, undisturbed, and 40 deg away from a
+    confident inertial yaw (a gyro glitch while GNSS is lost), it is refused by the filter's gate
+    sample after sample; after ``mag_reset_after`` refusals in a row the filter's yaw variance
+    grows by the square of the disagreement, so the published sigma covers either yaw, and the
+    next samples are fused (the yaw moves toward the magnetometer's)."""
+    rig = Rig(AidingParams(mag_update_interval_s=0.1))
+    rig.run(30.0)                                          # calibrate: 2.5 turns with GNSS
+    att = AttitudeFilter(setup="yaw_only")
+    t_ns, dt_ns = 1_000_000_000, 3_773_585
+    for _ in range(300):
+        att.step(t_ns, (math.nan, math.nan, 0.0))
+        t_ns += dt_ns
+    true_yaw = 1.0
+    att.reset_yaw(t_ns - dt_ns, true_yaw + math.radians(40.0), math.radians(1.0) ** 2)
+    sw = rig.sw
+    sw._t_gnss_ok = -1e9                                   # GNSS long lost
+    sigmas = []
+    for k in range(60):
+        for _ in range(26):                                # 0.1 s of gyro at 265 Hz
+            att.step(t_ns, (math.nan, math.nan, 0.0))
+            t_ns += dt_ns
+        sw.mag_to_filter(att, t_ns - dt_ns, body_field(true_yaw), WMM)
+        sigmas.append(math.degrees(float(att.output()["sigma_yaw_rad"])))
+    n = AidingParams().mag_reset_after
+    assert sw.counts["mag_inflations"] >= 1
+    assert max(sigmas[:n - 1]) < 5.0                       # refused, not yet inflated
+    assert max(sigmas[n - 1:n + 1]) > 35.0                 # covers the 40 deg disagreement
+    err = math.degrees(wrap_pi(float(att.output()["yaw_rad"]) - true_yaw))
+    assert abs(err) < 10.0                                 # then the magnetometer was fused

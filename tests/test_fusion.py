@@ -9,7 +9,7 @@ import numpy as np
 
 from core.aiding_switch import GNSS_FIXED, AidingSwitch
 from core.attitude import AttitudeFilter
-from core.frames import GYRO_DTYPE
+from core.frames import FLAG_SATURATED, GYRO_DTYPE
 from core.fusion import Fusion
 from core.gnss.fix_records import FixEvent
 from core.gnss.fusion_params import FusionParams
@@ -197,3 +197,27 @@ def test_published_yaw_is_below_360_after_rounding():
     assert attitude_payload(T0, fus.output(), 1)["yaw_deg"] == 0.0
     ev = _fixed(T0, 2 * math.pi - 1e-7)
     assert fix_payload(ev)["yaw_deg"] == 0.0
+
+
+def test_saturated_gyro_samples_inflate_the_yaw_sigma_at_once():
+    """Gyro samples flagged FLAG_SATURATED (at or beyond the device range): the true rate is
+    unknown beyond the reading, so the yaw sigma grows by the reading times the interval at each
+    such sample (issue 16: the published sigma must cover an over-range turn from its start);
+    unflagged samples at the same rate add only the filter's own process noise."""
+    def sigma_after(flags):
+        fus, link, k = _aligned(40 * D)
+        rec = np.zeros(1, GYRO_DTYPE)[0]
+        rec["rate_rps"] = (np.nan, np.nan, math.radians(300.0))
+        rec["flags"] = flags
+        s0 = fus.output().sigma_yaw_rad
+        for j in range(k, k + 133):                               # 0.5 s at 300 deg/s read
+            rec["t_ns"] = T0 + j * DT
+            fus.on_gyro(rec)
+        return s0, fus.output().sigma_yaw_rad, fus.counters["gyro_saturated"]
+
+    s0, s_sat, n_sat = sigma_after(FLAG_SATURATED)
+    _, s_ok, n_ok = sigma_after(0)
+    assert n_sat == 133 and n_ok == 0
+    # at least the 150 deg read in 0.5 s (the true turn may be twice the reading)
+    assert math.degrees(s_sat - s0) >= 0.95 * 300.0 * 133 * DT * 1e-9
+    assert math.degrees(s_ok) < 2.0

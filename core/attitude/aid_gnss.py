@@ -16,19 +16,50 @@ from numba import njit
 
 from core.attitude.layout import (CNT_GNSS_PITCH_USED, CNT_GNSS_REJECTED, CNT_GNSS_YAW_USED,
                                   CNT_MAG_YAW_REJECTED, CNT_MAG_YAW_USED, CNT_YAW_RESETS, DX,
-                                  EVENT_GNSS, FLAG_GNSS, FLAG_YAW, FLAGS, GNSS_REJECT_RUN, MAT_C,
-                                  MAT_H, MAT_P, PH, QUAT, T_GNSS_NS, T_MAG_NS)
+                                  EVENT_GNSS, EVENT_INFLATE, EVENT_RESET_GNSS, EVENT_RESET_MAG,
+                                  FLAG_GNSS, FLAG_YAW, FLAGS, GNSS_REJECT_RUN, MAT_C, MAT_H, MAT_P,
+                                  PH, QUAT, T_GNSS_NS, T_MAG_NS)
 from core.attitude.params import (PR_GNSS_GATE, PR_GNSS_RESET_AFTER, PR_MAG_GATE, PR_SETUP,
                                   SETUP_YAW_ONLY)
 from core.attitude.record import (FUSE_NOT_USED, FUSE_PITCH, FUSE_REJECTED, FUSE_RESET,
                                   FUSE_YAW)
-from core.attitude.update import inject, reset_yaw_cov, scalar_update, yaw_rotate
+from core.attitude.update import inflate_tilt, inject, reset_yaw_cov, scalar_update, yaw_rotate
 from core.rotation import quat_to_dcm, quat_to_euler, wrap_pi
 
 
 @njit
+def reset_or_inflate(st, mx, xi, pr, kind, z, t) -> int:
+    """A yaw reset to a validated yaw (``EVENT_RESET_GNSS`` / ``EVENT_RESET_MAG``: z = yaw,
+    variance) or added attitude variance (``EVENT_INFLATE``: z = yaw variance, -, tilt variance):
+    the aiding switch's answers to a gyro fault (core.aiding_switch)."""
+    P = mx[MAT_P]
+    if kind == EVENT_INFLATE:
+        if z[1] > 0.0:
+            P[2, 2] += z[1]
+        if z[3] > 0.0:
+            inflate_tilt(st, mx, pr, z[3])
+        return FUSE_NOT_USED
+    yaw, _, _ = quat_to_euler(st[QUAT:QUAT + 4])
+    yaw_rotate(st, mx, wrap_pi(z[0] - yaw))
+    reset_yaw_cov(st, mx, z[1])
+    quat_to_dcm(st[QUAT:QUAT + 4], mx[MAT_C])
+    xi[FLAGS] |= FLAG_YAW
+    xi[CNT_YAW_RESETS] += 1
+    if kind == EVENT_RESET_GNSS:
+        xi[T_GNSS_NS] = t
+        xi[FLAGS] |= FLAG_GNSS
+        xi[GNSS_REJECT_RUN] = 0
+    else:
+        xi[T_MAG_NS] = t
+    return FUSE_YAW | FUSE_RESET
+
+
+@njit
 def fuse_yaw_pitch(st, mx, xi, pr, kind, z, t) -> int:
-    """GNSS yaw/pitch (kind 0) or external magnetometer yaw (kind 1) at the current state."""
+    """GNSS yaw/pitch (kind 0) or external magnetometer yaw (kind 1) at the current state; the
+    other kinds (resets, added variance) go to :func:`reset_or_inflate`."""
+    if kind >= EVENT_RESET_GNSS:
+        return reset_or_inflate(st, mx, xi, pr, kind, z, t)
     setup = int(pr[PR_SETUP])
     q = st[QUAT:QUAT + 4]
     P = mx[MAT_P]

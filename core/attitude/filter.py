@@ -7,7 +7,8 @@ import math
 import numpy as np
 
 from core.attitude.kernels import fuse_kernel, init_cov_kernel, output_kernel, run_kernel, step_kernel
-from core.attitude.layout import (BIAS, COUNTER0, COUNTERS, EVENT_GNSS, EVENT_MAG_YAW, FLAG_STATIC,
+from core.attitude.layout import (BIAS, COUNTER0, COUNTERS, EVENT_GNSS, EVENT_INFLATE, EVENT_MAG_YAW,
+                                  EVENT_RESET_GNSS, EVENT_RESET_MAG, FLAG_STATIC,
                                   FLAG_TILT, FLAG_YAW, FLAGS, HIST_FLOAT_WIDTH, HIST_INT_WIDTH,
                                   MAG_REF, MAG_REF_DIP, MAG_REF_F, MAG_REF_H, MAT_P, N_FLOAT, N_INT,
                                   N_MAT, QUAT, T_GNSS_NS, T_GYRO_NS, T_MAG_NS, T_STILL_NS)
@@ -106,6 +107,21 @@ class AttitudeFilter:
         z = self._z
         z[0], z[1], z[2], z[3] = yaw_rad, yaw_var_rad2, pitch_rad, pitch_var_rad2
         return fuse_kernel(self._st, self._mx, self._xi, self._pr, self._hf, self._hi, int(t_ns), EVENT_GNSS, z)
+
+    def reset_yaw(self, t_ns: int, yaw_rad: float, yaw_var_rad2: float, source: str = "gnss") -> int:
+        """Reset the yaw at ``t_ns`` to a validated yaw of ``source`` ("gnss" or "mag") with its
+        variance (the yaw error is replaced; kept through later late fusions)."""
+        z = self._z
+        z[0], z[1], z[2], z[3] = yaw_rad, yaw_var_rad2, math.nan, math.nan
+        kind = EVENT_RESET_GNSS if source == "gnss" else EVENT_RESET_MAG
+        return fuse_kernel(self._st, self._mx, self._xi, self._pr, self._hf, self._hi, int(t_ns), kind, z)
+
+    def inflate(self, t_ns: int, yaw_var_rad2: float, tilt_var_rad2: float = 0.0) -> int:
+        """Add variance to the yaw (and tilt) error at ``t_ns``, e.g. for a gyro sample beyond its
+        range (kept through later late fusions)."""
+        z = self._z
+        z[0], z[1], z[2], z[3] = math.nan, yaw_var_rad2, math.nan, tilt_var_rad2
+        return fuse_kernel(self._st, self._mx, self._xi, self._pr, self._hf, self._hi, int(t_ns), EVENT_INFLATE, z)
 
     def fuse_mag_yaw(self, t_ns: int, yaw_rad: float, yaw_var_rad2: float) -> int:
         z = self._z

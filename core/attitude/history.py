@@ -16,7 +16,7 @@ from numba import njit
 
 from core.attitude.aid_gnss import fuse_yaw_pitch
 from core.attitude.layout import (AID_BITS, CNT_GNSS_FUTURE, CNT_GNSS_TOO_OLD,
-                                  CNT_HISTORY_EVENT_OVERFLOW, EVENT_GNSS, EVENT_WIDTH,
+                                  CNT_HISTORY_EVENT_OVERFLOW, EVENT_GNSS, EVENT_RESET_GNSS, EVENT_WIDTH,
                                   EVENTS_PER_STEP, HIST_EVENTS, HIST_INPUTS, HIST_N_EVENTS, HIST_P,
                                   MAT_C, MAT_P, N_ACCEPTED, N_FLOAT_SNAP, N_INT_SNAP, PENDING_AID,
                                   QUAT, T_GYRO_NS)
@@ -138,7 +138,7 @@ def fuse_delayed(st, mx, xi, pr, hf, hi, t_meas, kind, z) -> int:
         xi[CNT_HISTORY_EVENT_OVERFLOW] += 1
     save(st, mx, xi, hf, hi, slot)
     if status & FUSE_YAW:
-        xi[PENDING_AID] |= AID_GNSS_YAW if kind == EVENT_GNSS else AID_MAG_YAW
+        xi[PENDING_AID] |= AID_GNSS_YAW if (kind == EVENT_GNSS or kind == EVENT_RESET_GNSS) else AID_MAG_YAW
     if status & FUSE_PITCH:
         xi[PENDING_AID] |= AID_GNSS_PITCH
     # re-propagate j+1 .. n-1 with their inputs and replay their measurements

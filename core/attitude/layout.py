@@ -145,9 +145,11 @@ FLAG_GNSS = 8       # a GNSS yaw has been fused (ends the start-up ZARU)
 FLAG_STATIC = 16
 
 # ---- history rows -----------------------------------------------------------------------------
-EVENTS_PER_STEP = 3     # measurements that can be replayed at one step
+EVENTS_PER_STEP = 4     # measurements that can be replayed at one step
 EVENT_WIDTH = 6         # kind, t_ns (as float, unused), yaw, var_yaw, pitch, var_pitch
-EVENT_GNSS, EVENT_MAG_YAW = 0, 1        # event kinds
+# event kinds: a GNSS yaw/pitch, an external magnetometer yaw, a yaw reset to a validated GNSS or
+# magnetometer yaw (core.aiding_switch), and added attitude variance (yaw, tilt: gyro over-range)
+EVENT_GNSS, EVENT_MAG_YAW, EVENT_RESET_GNSS, EVENT_RESET_MAG, EVENT_INFLATE = 0, 1, 2, 3, 4
 _hf = _Blocks()
 _hf.block(N_FLOAT_SNAP)                 # the float state snapshot
 HIST_P = _hf.block(36)                  # P, row-major
