@@ -37,12 +37,14 @@ def test_real_pair_every_constraint_set(capsys, tmp_path):
 
 
 @needs_real
-def test_real_pair_tolerance_options(capsys):
-    # a yaw window that is too narrow for the 7 deg offset centre: the truth is excluded, no fix at all
+def test_real_pair_failure_budget_option(capsys):
+    """--max-fail-prob: the row states the budget, and every accepted fix's p_fail is within it
+    (the mean of values each at most 1e-12 is at most 1e-12)."""
     assert cli(["ttff", str(MASK25), "--json", "--max-starts", "5", "--workers", "1",
-                "--constraints", "length+pitch+yaw", "--dpsi-deg", "5"]) == 0
+                "--constraints", "length+pitch+yaw", "--max-fail-prob", "1e-12"]) == 0
     (row,) = json.loads(capsys.readouterr().out)
-    assert row["dpsi_deg"] == 5.0 and row["fixes"] == 0 and row["wrong_fixes"] == 0
+    assert row["max_fail_prob"] == 1e-12 and row["wrong_fixes"] == 0
+    assert row["fixes"] >= 1 and row["mean_p_fail"] <= 1e-12
 
 
 def test_simulated_static_scenario():
