@@ -45,8 +45,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _cell(row: dict) -> str:
     if not row["fixes"]:
-        return f"{row['first_epoch_correct']}, no fix"
-    return (f"{row['first_epoch_correct']}, {row['wrong_fixes']} wrong, {row['mean_ttff_s']:.2f} s"
+        return f"{row['first_epoch_fixes']}, no fix"
+    return (f"{row['first_epoch_fixes']}, {row['wrong_fixes']} wrong, {row['mean_ttff_s']:.2f} s"
             f" ({row['fixes']} fixed)")
 
 

@@ -156,5 +156,5 @@ def test_mask_table_rows_are_those_of_compass_ttff(capsys, tmp_path):
         cells = line.split(" | ")
         assert cells[0] == "| 30°" and len(cells) == 7
         for r, cell in zip(direct, cells[2:6]):
-            assert cell.startswith(f"{r['first_epoch_correct']}, ")
+            assert cell.startswith(f"{r['first_epoch_fixes']}, ")
     assert set(runs[1]["satellites_by_system"]) == {"gps", "galileo", "beidou", "qzss"}
