@@ -58,12 +58,6 @@ TAIL_S = 2.0                   # the quiet window after the last fault ends this
 NOT_YET = {
     "port_silent-gnss_b": "daemon: fusion.gnss.state stays fixed until no paired epoch came for 2 intervals + 1 s "
                           "(about 2 s after the first missed epoch); the issue asks for it within 1 s",
-    "saturating_slew-imu": "daemon: after a slew beyond the gyro range (over-range flagged) the inertial heading is "
-                           "68 deg off, the GNSS search around it finds no integer vector ('no integer vector "
-                           "satisfies the constraints') and the heading does not come back",
-    "gyro_glitch-imu": "daemon: after a gyro glitch in valid frames (-100 deg/s for 0.5 s: 50 deg of yaw) the GNSS "
-                       "search around the wrong inertial heading finds no integer vector and the heading does "
-                       "not come back",
 }
 
 
