@@ -96,11 +96,12 @@ def simulate(seconds=60.0, yaw_rate=math.radians(10), pitch=math.radians(3), rol
     return Sim(np.round(t * 1e9).astype(np.int64), gyro, acc, mag, yaw, pitch, roll, bias)
 
 
-# the simulation's own error model: white noise + bias random walk, no dynamics, no deviation
+# the simulation's own error model: white noise + bias random walk, no dynamics (the platform
+# does not translate: its velocity prior is 1 cm/s, not a hand's 0.1 m/s), no deviation
 SIM_PARAMS = dataclasses.replace(
     AttitudeParams(), gyro_rotation_noise_rad_rtrad=0.0, acc_lever_m=0.0, acc_dyn_gain=0.0,
     mag_dev_sigma_rad=1e-6, mag_dev_corr_s=0.0, robust_k=1e9, gyro_bias_rw_rps_rts=1e-4,
-    acc_bias_mps2=1e-4, mag_time_sigma_s=0.0)
+    acc_bias_mps2=1e-4, mag_time_sigma_s=0.0, acc_velocity_sigma_mps=0.01)
 PER_SAMPLE = dataclasses.replace(SIM_PARAMS, acc_window_s=0.0)     # eq. (18) on every sample
 
 
@@ -142,7 +143,9 @@ def test_constant_rate_turn_converges_to_the_gyro_bias_within_3_sigma(setup):
     for i in range(first, 3):
         err = f.gyro_bias_rps[i] - sim.bias[-1, i]
         assert abs(err) < 3.0 * math.sqrt(P[3 + i, 3 + i]), (i, err, math.sqrt(P[3 + i, 3 + i]))
-    assert math.sqrt(P[5, 5]) < 2e-4                         # and the z bias is really learned
+    # and the z bias is really learned (50x below its initial sigma; 2.004e-4 in the full set-up
+    # since the accelerometer window no longer moves the yaw, whose column carried some of it)
+    assert math.sqrt(P[5, 5]) < 2.5e-4
     last = out[-1]
     assert abs(wrap(last["yaw_rad"] - sim.yaw[-1])) < 3.0 * last["sigma_yaw_rad"]
     assert last["sigma_yaw_rad"] < math.radians(0.5)

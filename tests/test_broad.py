@@ -69,18 +69,17 @@ def test_excerpt_undisturbed_ours_at_or_below_every_peer(excerpt_rows):
 
 
 def test_excerpt_disturbed(excerpt_rows):
-    # achieved: inclination below every peer, heading below imufusion and Mahony.
-    # not achieved: ahrs Madgwick's heading (1.1 deg) stays below ours (1.5 deg) here.
+    # heading and inclination below every peer
     rows = excerpt_rows["30_disturbed_stationary_magnet_C"]
     print("\n" + bc.markdown(list(rows.values())))
     for peer in bc.PEERS:
         assert rows[OURS]["inclination_rmse_deg"] <= rows[peer]["inclination_rmse_deg"]
-    for peer in ("imufusion Ahrs", "ahrs Mahony"):
         assert rows[OURS]["heading_rmse_deg"] <= rows[peer]["heading_rmse_deg"]
     c = rows[OURS]["counters"]
     assert c["mag_rejected_dip"] + c["mag_rejected_gate"] + c["mag_rejected_norm"] > 1000
-    # 0.25 s accelerometer windows (120 in the motion): dynamic ones de-weighted, the worst gated
-    assert c["acc_deweighted"] > 40 and c["acc_rejected_gate"] > 20
+    # 0.25 s accelerometer windows (120 in the motion): the fast motion's ones de-weighted (its
+    # velocity carried, not gated), none of them left unused for long (no recovery needed)
+    assert c["acc_deweighted"] > 40 and c["acc_recoveries"] == 0
 
 
 FULL = bc.DATA_DIR
@@ -90,9 +89,8 @@ FULL = bc.DATA_DIR
 @pytest.mark.skipif(not (FULL / f"{bc.TRIALS[0]}.hdf5").exists(), reason="full BROAD trials not present")
 def test_full_trials_table():
     """The README table (docs/attitude.md). Achieved on the full trials: heading below every
-    peer on 02; inclination below every peer on 30; heading below imufusion and Mahony on 30,
-    inclination below Madgwick and Mahony on 02. Not achieved: imufusion's inclination on 02
-    (0.41 against our 0.48 deg), Madgwick's heading on 30 (1.43 against 1.71 deg)."""
+    peer on 02 and on 30; inclination below every peer on 30, below Madgwick and Mahony on 02.
+    Not achieved: imufusion's inclination on 02 (0.407 against our 0.418 deg)."""
     rows = {}
     for name in bc.TRIALS:
         rows[name] = {r["filter"]: r for r in bc.compare(bc.load_trial(FULL / f"{name}.hdf5"))}
@@ -101,7 +99,6 @@ def test_full_trials_table():
     for peer in bc.PEERS:
         assert r02[OURS]["heading_rmse_deg"] <= r02[peer]["heading_rmse_deg"]
         assert r30[OURS]["inclination_rmse_deg"] <= r30[peer]["inclination_rmse_deg"]
-    for peer in ("imufusion Ahrs", "ahrs Mahony"):
         assert r30[OURS]["heading_rmse_deg"] <= r30[peer]["heading_rmse_deg"]
     for peer in ("ahrs Madgwick", "ahrs Mahony"):
         assert r02[OURS]["inclination_rmse_deg"] <= r02[peer]["inclination_rmse_deg"]

@@ -18,7 +18,7 @@ from core.attitude.layout import (CNT_GNSS_PITCH_USED, CNT_GNSS_REJECTED, CNT_GN
                                   CNT_MAG_YAW_REJECTED, CNT_MAG_YAW_USED, CNT_YAW_RESETS, DX,
                                   EVENT_GNSS, EVENT_INFLATE, EVENT_RESET_GNSS, EVENT_RESET_MAG,
                                   FLAG_GNSS, FLAG_YAW, FLAGS, GNSS_REJECT_RUN, MAT_C, MAT_H, MAT_P,
-                                  PH, QUAT, T_GNSS_NS, T_MAG_NS)
+                                  N_ERR, PH, QUAT, T_GNSS_NS, T_MAG_NS)
 from core.attitude.params import (PR_GNSS_GATE, PR_GNSS_RESET_AFTER, PR_MAG_GATE, PR_SETUP,
                                   SETUP_YAW_ONLY)
 from core.attitude.record import (FUSE_NOT_USED, FUSE_PITCH, FUSE_REJECTED, FUSE_RESET,
@@ -66,9 +66,9 @@ def fuse_yaw_pitch(st, mx, xi, pr, kind, z, t) -> int:
     yaw, pitch, roll = quat_to_euler(q)
     status = 0
     yaw_m, var_y, pitch_m, var_p = z[0], z[1], z[2], z[3]
-    dx = st[DX:DX + 6]
+    dx = st[DX:DX + N_ERR]
     h = mx[MAT_H, 0]
-    ph = st[PH:PH + 6]
+    ph = st[PH:PH + N_ERR]
     changed = False
     if math.isfinite(yaw_m) and math.isfinite(var_y) and var_y > 0.0:
         nu = wrap_pi(yaw_m - yaw)
@@ -80,7 +80,7 @@ def fuse_yaw_pitch(st, mx, xi, pr, kind, z, t) -> int:
             status |= FUSE_YAW | FUSE_RESET
         else:
             cy, sy, tp = math.cos(yaw), math.sin(yaw), math.tan(pitch)
-            for k in range(6):
+            for k in range(N_ERR):
                 h[k] = 0.0
             h[0], h[1], h[2] = tp * cy, tp * sy, 1.0        # d yaw / d psi
             s = var_y
@@ -105,7 +105,7 @@ def fuse_yaw_pitch(st, mx, xi, pr, kind, z, t) -> int:
                     xi[CNT_MAG_YAW_REJECTED] += 1
                     status |= FUSE_REJECTED
             else:
-                scalar_update(P, dx, h, nu, var_y, ph)
+                scalar_update(P, dx, h, nu, var_y, ph, 0)
                 changed = True
                 status |= FUSE_YAW
                 if kind == EVENT_GNSS:
@@ -125,7 +125,7 @@ def fuse_yaw_pitch(st, mx, xi, pr, kind, z, t) -> int:
             if status & FUSE_RESET:                 # the yaw was just reset: linearise there
                 yaw, pitch, roll = quat_to_euler(q)
             cy, sy = math.cos(yaw), math.sin(yaw)
-            for k in range(6):
+            for k in range(N_ERR):
                 h[k] = 0.0
             h[0], h[1] = -sy, cy                    # d pitch / d psi
             s = var_p
@@ -137,7 +137,7 @@ def fuse_yaw_pitch(st, mx, xi, pr, kind, z, t) -> int:
                 status |= FUSE_REJECTED
                 xi[CNT_GNSS_REJECTED] += 1
             else:
-                scalar_update(P, dx, h, nu, var_p, ph)
+                scalar_update(P, dx, h, nu, var_p, ph, 0)
                 changed = True
                 status |= FUSE_PITCH
                 xi[CNT_GNSS_PITCH_USED] += 1

@@ -18,7 +18,7 @@ import math
 from numba import njit
 
 from core.attitude.layout import (CNT_MAG_NO_REFERENCE, CNT_MAG_RECOVERIES, CNT_MAG_REJECTED_DIP,
-                                  CNT_MAG_REJECTED_GATE, CNT_MAG_REJECTED_NORM, CNT_MAG_USED,
+                                  CNT_MAG_REJECTED_GATE, CNT_MAG_REJECTED_NORM, CNT_MAG_USED, N_ERR,
                                   FLAG_TILT, FLAG_YAW, FLAGS, MAG_REF, MAG_REF_DIP, MAG_REF_F,
                                   MAG_REF_H, MAT_C, MAT_H, MAT_P, RATE_DYN, T_MAG_NS,
                                   T_MAG_REJECT_RUN_NS, T_MAG_SAMPLE_NS, VEC_TMP)
@@ -28,6 +28,10 @@ from core.attitude.params import (PR_MAG_DEV_CORR, PR_MAG_DEV_SIGMA, PR_MAG_DIP_
 from core.attitude.record import AID_MAG, AID_MAG_REJECTED
 from core.attitude.update import (correlated_var, gated_rows, rejected_too_long, reset_yaw_cov,
                                   sample_interval, yaw_rotate)
+
+
+CONSIDER_TILT = 0b11    # alpha, beta: the heading measured depends on the tilt, but the
+#                         magnetometer does not move it (yaw only, as in the paper)
 
 
 @njit
@@ -74,12 +78,15 @@ def mag_update(st, mx, xi, pr, m, t) -> int:
         return AID_MAG
     r_upd = sig_w * sig_w + correlated_var(math.sqrt(sig_dev2), pr[PR_MAG_DEV_CORR], dt)
     hs = mx[MAT_H]
-    for k in range(6):
+    for k in range(N_ERR):
         hs[0, k] = 0.0
     hs[0, 2] = 1.0
+    hd2 = st[MAG_REF + 2] / (st[MAG_REF_H] * st[MAG_REF_H])
+    hs[0, 0] = -hd2 * hn
+    hs[0, 1] = -hd2 * he
     nus = st[VEC_TMP:VEC_TMP + 1]
     nus[0] = nu
-    if gated_rows(st, mx, pr, 1, nus, hs, r_gate, r_upd, pr[PR_MAG_GATE]) >= 0.0:
+    if gated_rows(st, mx, pr, 1, nus, hs, r_gate, r_upd, pr[PR_MAG_GATE], CONSIDER_TILT) >= 0.0:
         if not rejected_too_long(xi, T_MAG_REJECT_RUN_NS, t, pr):
             xi[CNT_MAG_REJECTED_GATE] += 1
             return AID_MAG_REJECTED
@@ -87,7 +94,7 @@ def mag_update(st, mx, xi, pr, m, t) -> int:
         # yaw for recovery_s -- the yaw drifted; open its variance and accept
         P = mx[MAT_P]
         P[2, 2] += nu * nu
-        gated_rows(st, mx, pr, 1, nus, hs, r_gate, r_upd, 1e300)
+        gated_rows(st, mx, pr, 1, nus, hs, r_gate, r_upd, 1e300, CONSIDER_TILT)
         xi[CNT_MAG_RECOVERIES] += 1
     xi[T_MAG_REJECT_RUN_NS] = 0
     xi[T_MAG_NS] = t

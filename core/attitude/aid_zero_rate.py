@@ -13,7 +13,7 @@ import math
 from numba import njit
 
 from core.attitude.layout import (BIAS, CNT_ZARU, CNT_ZARU_REJECTED, FLAG_STATIC, FLAGS, MAT_H,
-                                  STILL_ACC, STILL_RATE, T_STILL_NS, VEC_TMP)
+                                  N_ERR, STILL_ACC, STILL_RATE, T_STILL_NS, VEC_TMP)
 from core.attitude.params import (FIRST_GYRO_AXIS, PR_ACC_GATE, PR_GRAVITY, PR_GYRO_NOISE,
                                   PR_SETUP, PR_STATIC_ACC, PR_STATIC_MIN, PR_STATIC_RATE,
                                   PR_STATIC_WINDOW, PR_ZARU_NOISE, SETUP_FULL, SETUP_YAW_ONLY)
@@ -66,12 +66,12 @@ def zaru_update(st, mx, xi, pr, g, dt) -> int:
     nus = st[VEC_TMP:VEC_TMP + 3]
     n = 0
     for i in range(first, 3):
-        for k in range(6):
+        for k in range(N_ERR):
             hs[n, k] = 0.0
         hs[n, 3 + i] = -1.0
         nus[n] = g[i] - st[BIAS + i]
         n += 1
-    if gated_rows(st, mx, pr, n, nus, hs, r, r, pr[PR_ACC_GATE]) >= 0.0:
+    if gated_rows(st, mx, pr, n, nus, hs, r, r, pr[PR_ACC_GATE], 0) >= 0.0:
         xi[CNT_ZARU_REJECTED] += 1
         return 0
     xi[CNT_ZARU] += 1

@@ -10,8 +10,9 @@ from core.attitude.kernels import fuse_kernel, init_cov_kernel, output_kernel, r
 from core.attitude.layout import (BIAS, COUNTER0, COUNTERS, EVENT_GNSS, EVENT_INFLATE, EVENT_MAG_YAW,
                                   EVENT_RESET_GNSS, EVENT_RESET_MAG, FLAG_STATIC,
                                   FLAG_TILT, FLAG_YAW, FLAGS, HIST_FLOAT_WIDTH, HIST_INT_WIDTH,
-                                  MAG_REF, MAG_REF_DIP, MAG_REF_F, MAG_REF_H, MAT_P, N_FLOAT, N_INT,
-                                  N_MAT, QUAT, T_GNSS_NS, T_GYRO_NS, T_MAG_NS, T_STILL_NS)
+                                  MAG_REF, MAG_REF_DIP, MAG_REF_F, MAG_REF_H, MAT_P, N_ERR, N_FLOAT,
+                                  N_INT, N_MAT, QUAT, T_GNSS_NS, T_GYRO_NS, T_MAG_NS, T_STILL_NS,
+                                  VEL)
 from core.attitude.params import FIRST_GYRO_AXIS, SETUPS, AttitudeParams, param_vector
 from core.attitude.record import ATTITUDE_DTYPE, OUT_WIDTH
 from core.rotation import euler_to_quat
@@ -44,7 +45,7 @@ class AttitudeFilter:
         self._first_axis = FIRST_GYRO_AXIS[SETUPS.index(setup)]     # gyro/bias axes used: first..2
         self._pr = param_vector(self.params, setup)
         self._st = np.zeros(N_FLOAT)
-        self._mx = np.zeros((N_MAT, 6, 6))
+        self._mx = np.zeros((N_MAT, N_ERR, N_ERR))
         self._xi = np.zeros(N_INT, dtype=np.int64)
         n_hist = max(8, int(math.ceil(self.params.history_s * self.params.nominal_rate_hz)) + 1)
         self._hf = np.zeros((n_hist, HIST_FLOAT_WIDTH))
@@ -144,8 +145,14 @@ class AttitudeFilter:
 
     @property
     def covariance(self) -> np.ndarray:
-        """The 6x6 error covariance (a view; order alpha, beta, gamma, db_x, db_y, db_z)."""
-        return self._mx[MAT_P]
+        """The 6x6 attitude and gyro-bias block of the error covariance (a view; order alpha,
+        beta, gamma, db_x, db_y, db_z)."""
+        return self._mx[MAT_P, :6, :6]
+
+    @property
+    def velocity_mps(self) -> np.ndarray:
+        """Horizontal NED velocity (m/s) the accelerometer window aiding carries."""
+        return self._st[VEL:VEL + 2].copy()
 
     @property
     def t_ns(self) -> int:

@@ -18,7 +18,7 @@ from core.attitude.aid_gnss import fuse_yaw_pitch
 from core.attitude.layout import (AID_BITS, CNT_GNSS_FUTURE, CNT_GNSS_TOO_OLD,
                                   CNT_HISTORY_EVENT_OVERFLOW, EVENT_GNSS, EVENT_RESET_GNSS, EVENT_WIDTH,
                                   EVENTS_PER_STEP, HIST_EVENTS, HIST_INPUTS, HIST_N_EVENTS, HIST_P,
-                                  MAT_C, MAT_P, N_ACCEPTED, N_FLOAT_SNAP, N_INT_SNAP, PENDING_AID,
+                                  MAT_C, MAT_P, N_ACCEPTED, N_ERR, N_FLOAT_SNAP, N_INT_SNAP, PENDING_AID,
                                   QUAT, T_GYRO_NS)
 from core.attitude.params import PR_FUTURE_TOL
 from core.attitude.record import (AID_GNSS_PITCH, AID_GNSS_YAW, AID_MAG_YAW, FUSE_FUTURE,
@@ -34,9 +34,9 @@ def save(st, mx, xi, hf, hi, slot):
     for k in range(N_FLOAT_SNAP):
         hf[slot, k] = st[k]
     P = mx[MAT_P]
-    for i in range(6):
-        for j in range(6):
-            hf[slot, HIST_P + 6 * i + j] = P[i, j]
+    for i in range(N_ERR):
+        for j in range(N_ERR):
+            hf[slot, HIST_P + N_ERR * i + j] = P[i, j]
     for k in range(N_INT_SNAP):
         hi[slot, k] = xi[k]
 
@@ -47,9 +47,9 @@ def restore(st, mx, xi, hf, hi, slot):
     for k in range(N_FLOAT_SNAP):
         st[k] = hf[slot, k]
     P = mx[MAT_P]
-    for i in range(6):
-        for j in range(6):
-            P[i, j] = hf[slot, HIST_P + 6 * i + j]
+    for i in range(N_ERR):
+        for j in range(N_ERR):
+            P[i, j] = hf[slot, HIST_P + N_ERR * i + j]
     for k in range(N_INT_SNAP):
         xi[k] = hi[slot, k]
 

@@ -5,8 +5,8 @@ not objects, and the loop must not allocate):
 
 * ``st`` float state. The first :data:`N_FLOAT_SNAP` entries are the filter's state and go into
   the history with every step; the rest is scratch that no step reads before writing.
-* ``mx`` 6x6 matrices, the covariance first. The 3x3 ones use the top-left block; all are
-  pre-shaped because a numba reshape costs more than the maths.
+* ``mx`` N_ERR x N_ERR matrices, the covariance first. The 3x3 ones use the top-left block; all
+  are pre-shaped because a numba reshape costs more than the maths.
 * ``xi`` integer state: times, flags, run lengths, then the counters (:data:`COUNTERS`). The
   first :data:`N_INT_SNAP` entries go into the history with every step.
 * ``hf`` / ``hi`` history rows (core.attitude.history): float row = float state snapshot | P |
@@ -15,8 +15,10 @@ not objects, and the loop must not allocate):
 
 Every name below is a module-level int, so numba compiles it as a constant. Blocks are laid
 out one after the other by :class:`_Blocks` (no hand-numbered offsets); the error state
-``x = (alpha, beta, gamma, db_x, db_y, db_z)`` of eq. (14) indexes P and DX directly (attitude
-error 0..2 in NED, gyro-bias error 3..5).
+``x = (alpha, beta, gamma, db_x, db_y, db_z, dv_n, dv_e)`` indexes P and DX directly: eq. (14)'s
+attitude error 0..2 in NED and gyro-bias error 3..5, then the error of the horizontal NED
+velocity 6..7 that the accelerometer window aiding carries from window to window
+(core.attitude.aid_accelerometer).
 """
 
 from __future__ import annotations
@@ -33,6 +35,12 @@ class _Blocks:
         self.size += n
         return first
 
+
+# ---- error state x (indexes P, DX) ------------------------------------------------------------
+ERR_ATT = 0             # alpha, beta, gamma: attitude error, NED, rad
+ERR_BIAS = 3            # db_x, db_y, db_z: gyro-bias error, rad/s
+ERR_VEL = 6             # dv_n, dv_e: horizontal velocity error, NED, m/s
+N_ERR = 8
 
 # ---- float state st -------------------------------------------------------------------------
 _st = _Blocks()
@@ -53,18 +61,22 @@ WIN_BIAS_SENS = _st.block(9)    # sum of (t - t_window_start) Phi_ab: bias -> wi
 WIN_T = _st.block()             # seconds since the window started
 WIN_ANGLE = _st.block()         # angle turned since the window started, rad
 RATE_ABS = _st.block()          # |w| of this step, rad/s
+VEL = _st.block(2)              # horizontal NED velocity at the end of the last window, m/s
+VEL_POWER = _st.block()         # smoothed velocity power (innovation power less HPH^T), m^2/s^2
+VEL_NU_PREV = _st.block(2)      # the previous window's velocity innovation, m/s
+VEL_LAG_POWER = _st.block()     # smoothed product of consecutive innovations, m^2/s^2
 N_FLOAT_SNAP = _st.size         # st[:N_FLOAT_SNAP] is saved with every step
-DX = _st.block(6)               # error-state estimate (zero between updates)
-DX_TRIAL = _st.block(6)         # error-state estimate of a trial (gated) update
-PH = _st.block(6)               # P h of a scalar update
+DX = _st.block(N_ERR)           # error-state estimate (zero between updates)
+DX_TRIAL = _st.block(N_ERR)     # error-state estimate of a trial (gated) update
+PH = _st.block(N_ERR)           # P h of a scalar update
 QUAT_TMP = _st.block(4)         # quaternion scratch
 QUAT_TMP2 = _st.block(4)
 VEC_TMP = _st.block(3)          # 3-vector scratch (rate increments, innovations)
 N_FLOAT = _st.size
 
-# ---- matrices mx[k] (6x6) -------------------------------------------------------------------
+# ---- matrices mx[k] (N_ERR x N_ERR) ---------------------------------------------------------
 _mx = _Blocks()
-MAT_P = _mx.block()             # error covariance, order alpha, beta, gamma, db_x, db_y, db_z
+MAT_P = _mx.block()             # error covariance, in the order of the error state (ERR_*)
 MAT_P_TRIAL = _mx.block()       # covariance of a trial (gated) update
 MAT_C = _mx.block()             # C_b^n of the nominal attitude (3x3)
 MAT_PHI_AA = _mx.block()        # transition attitude <- attitude (3x3)
@@ -73,7 +85,7 @@ MAT_T1 = _mx.block()            # products during propagation and reset (3x3)
 MAT_T2 = _mx.block()
 MAT_T3 = _mx.block()
 MAT_Q_AA = _mx.block()          # process noise of the attitude block (3x3)
-MAT_H = _mx.block()             # measurement rows of an update (rows of 6)
+MAT_H = _mx.block()             # measurement rows of an update (rows of N_ERR)
 N_MAT = _mx.size
 
 # ---- integer state xi -----------------------------------------------------------------------
@@ -152,7 +164,7 @@ EVENT_WIDTH = 6         # kind, t_ns (as float, unused), yaw, var_yaw, pitch, va
 EVENT_GNSS, EVENT_MAG_YAW, EVENT_RESET_GNSS, EVENT_RESET_MAG, EVENT_INFLATE = 0, 1, 2, 3, 4
 _hf = _Blocks()
 _hf.block(N_FLOAT_SNAP)                 # the float state snapshot
-HIST_P = _hf.block(36)                  # P, row-major
+HIST_P = _hf.block(N_ERR * N_ERR)       # P, row-major
 HIST_INPUTS = _hf.block(9)              # gyro, accelerometer, magnetometer sample of the step
 HIST_EVENTS = _hf.block(EVENTS_PER_STEP * EVENT_WIDTH)
 HIST_FLOAT_WIDTH = _hf.size

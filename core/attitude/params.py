@@ -55,10 +55,15 @@ class AttitudeParams:
     #                                             dynamic sigma += lever * (|w|^2 + |dw/dt|)
     acc_dyn_gain: float = 3.0                   # dynamic sigma += gain * (| |f| - g | - 3 noise)
     acc_dyn_corr_s: float = 0.025               # correlation time of the dynamic accelerations
-    acc_window_s: float = 0.25                  # > 0: aid with the specific force averaged in NED
-    #                                             over this window; 0: every sample (eq. 18 as is)
-    acc_window_tau_s: float = 0.1               # velocity ~ tau * acceleration of the motion
-    acc_bias_mps2: float = 0.03                 # residual accelerometer bias (window mode floor)
+    acc_window_s: float = 0.25                  # > 0: aid with the specific force integrated in NED
+    #                                             over this window into a velocity; 0: every
+    #                                             sample (eq. 18 as is)
+    acc_velocity_sigma_mps: float = 0.1         # window mode: the platform's horizontal velocity
+    #                                             (1 sigma) when it is not measured to be larger
+    acc_velocity_corr_s: float = 2.0            # window mode: averaging time of its measured power
+    acc_window_tau_s: float = 0.1               # window mode: velocity a window's motion may carry
+    #                                             ~ tau * the acceleration spread within it
+    acc_bias_mps2: float = 0.03                 # residual accelerometer bias
     acc_reject_mps2: float = 1.0                # skip the update beyond this | |f| - g |
     acc_gate_nis: float = 16.0                  # NIS gate, all axes jointly (also the ZARU gate)
     gravity_mps2: float = 9.80665
@@ -92,7 +97,8 @@ class AttitudeParams:
         for name in ("gyro_noise_rps_rthz", "gyro_bias_rw_rps_rts", "gyro_bias_init_sigma_rps",
                      "acc_noise_mps2", "mag_noise_ut", "mag_dev_sigma_rad", "init_tilt_sigma_rad",
                      "init_yaw_sigma_rad", "static_window_s", "max_dt_s", "history_s", "robust_k", "recovery_s",
-                     "nominal_rate_hz", "acc_reject_mps2", "static_rate_rps", "static_acc_mps2"):
+                     "nominal_rate_hz", "acc_reject_mps2", "static_rate_rps", "static_acc_mps2",
+                     "acc_velocity_sigma_mps", "acc_velocity_corr_s"):
             v = getattr(self, name)
             check(isinstance(v, (int, float)) and math.isfinite(v) and v > 0, name, "a positive number")
         for name in ("acc_dyn_gain", "zaru_noise_rps", "gap_rate_sigma_rps", "static_min_s",
@@ -139,7 +145,8 @@ PARAM_VECTOR = (
     "init_yaw_sigma_rad", "static_rate_rps", "static_acc_mps2", "static_window_s", "static_min_s",
     "zaru", "zaru_noise_rps", "max_dt_s", "gap_rate_sigma_rps", "future_tol_s",
     "gyro_rotation_noise_rad_rtrad", "acc_lever_m", "acc_dyn_corr_s", "mag_dev_corr_s", "robust_k",
-    "recovery_s", "mag_time_sigma_s", "acc_window_s", "acc_window_tau_s", "acc_bias_mps2")
+    "recovery_s", "mag_time_sigma_s", "acc_window_s", "acc_velocity_sigma_mps",
+    "acc_velocity_corr_s", "acc_window_tau_s", "acc_bias_mps2")
 N_PARAMS = len(PARAM_VECTOR)
 
 
@@ -183,6 +190,8 @@ PR_HUBER_K = _param("robust_k")
 PR_RECOVERY = _param("recovery_s")
 PR_MAG_TIME_SIGMA = _param("mag_time_sigma_s")
 PR_ACC_WINDOW = _param("acc_window_s")
+PR_ACC_VEL_SIGMA = _param("acc_velocity_sigma_mps")
+PR_ACC_VEL_CORR = _param("acc_velocity_corr_s")
 PR_ACC_WINDOW_TAU = _param("acc_window_tau_s")
 PR_ACC_BIAS = _param("acc_bias_mps2")
 

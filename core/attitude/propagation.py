@@ -8,6 +8,10 @@ gamma is the yaw error. ``db = b_hat - b`` is the error of the gyro-bias estimat
 **Earth rate and Coriolis terms are neglected, as the paper does** (eq. (15)); the static
 zero-rate update therefore absorbs the Earth-rate projection into the bias estimate.
 
+The velocity error of the accelerometer window aiding (core.attitude.aid_accelerometer) does not
+move between window ends; its correlation with the attitude error is carried along:
+``P_va <- P_va Phi_aa^T + P_vb Phi_ab^T``.
+
 Not in eq. (15) but in Q: an attitude random walk driven by the angle turned (gyro scale-factor
 and misalignment errors) and a gap term. The set-ups' forms of the transition (leveled: the
 error in the plane of the pitch axis and the vertical) are described in core.attitude.params.
@@ -19,9 +23,9 @@ import math
 
 from numba import njit
 
-from core.attitude.layout import (BIAS, MAT_C, MAT_P, MAT_PHI_AA, MAT_PHI_AB, MAT_Q_AA, MAT_T1,
-                                  MAT_T2, MAT_T3, QUAT, QUAT_TMP, QUAT_TMP2, RATE_ABS, RATE_DYN,
-                                  RATE_SMOOTHED, VEC_TMP)
+from core.attitude.layout import (BIAS, ERR_VEL, MAT_C, MAT_P, MAT_PHI_AA, MAT_PHI_AB, MAT_Q_AA,
+                                  MAT_T1, MAT_T2, MAT_T3, N_ERR, QUAT, QUAT_TMP, QUAT_TMP2, RATE_ABS,
+                                  RATE_DYN, RATE_SMOOTHED, VEC_TMP)
 from core.attitude.params import (FIRST_GYRO_AXIS, PR_BIAS_RW, PR_GYRO_NOISE, PR_ROTATION_NOISE,
                                   PR_SETUP, SETUP_FULL, SETUP_LEVELED)
 from core.rotation import (euler_to_quat, quat_from_rotvec, quat_mul, quat_normalize, quat_to_dcm,
@@ -132,6 +136,17 @@ def propagate(st, mx, pr, g, dt, gap_var):
             P[3 + j, i] = v
     for i in range(first, 3):
         P[3 + i, 3 + i] += qb
+    # velocity rows: P_va <- P_va Faa^T + P_vb Fab^T (P_vb, P_vv unchanged)
+    for r in range(ERR_VEL, N_ERR):
+        for i in range(3):
+            a = 0.0
+            for k in range(3):
+                a += P[r, k] * Faa[i, k] + P[r, 3 + k] * Fab[i, k]
+            T1[r - ERR_VEL, i] = a
+    for r in range(ERR_VEL, N_ERR):
+        for i in range(3):
+            P[r, i] = T1[r - ERR_VEL, i]
+            P[i, r] = T1[r - ERR_VEL, i]
 
 
 @njit

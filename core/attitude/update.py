@@ -16,18 +16,37 @@ import math
 
 from numba import njit
 
-from core.attitude.layout import (BIAS, DX, DX_TRIAL, MAT_P, MAT_P_TRIAL, MAT_T1, MAT_T2, PH,
-                                  QUAT, QUAT_TMP, QUAT_TMP2, VEC_TMP, WIN_BIAS_SENS, WIN_F_SUM,
-                                  WIN_N, WIN_T)
-from core.attitude.params import PR_HUBER_K, PR_RECOVERY, PR_SETUP, SETUP_FULL, SETUP_LEVELED
+from core.attitude.layout import (BIAS, DX, DX_TRIAL, ERR_VEL, MAT_P, MAT_P_TRIAL, MAT_T1, MAT_T2,
+                                  N_ERR, PH, QUAT, QUAT_TMP, QUAT_TMP2, VEC_TMP, VEL,
+                                  WIN_BIAS_SENS, WIN_F_SUM, WIN_N, WIN_T)
+from core.attitude.params import (PR_ACC_VEL_SIGMA, PR_HUBER_K, PR_RECOVERY, PR_SETUP, SETUP_FULL,
+                                  SETUP_LEVELED, SETUP_YAW_ONLY)
 from core.rotation import euler_to_quat, quat_from_rotvec, quat_mul, quat_normalize, quat_to_euler
 
 
 # ---- covariance resets --------------------------------------------------------------------------
 
 @njit
+def reset_velocity(st, mx, pr):
+    """Velocity estimate restarted at zero (the platform's velocity prior), uncorrelated with
+    the rest of the state; zero variance where there is no accelerometer aiding (yaw_only)."""
+    P = mx[MAT_P]
+    var = pr[PR_ACC_VEL_SIGMA] * pr[PR_ACC_VEL_SIGMA]
+    if int(pr[PR_SETUP]) == SETUP_YAW_ONLY:
+        var = 0.0
+    for r in range(ERR_VEL, N_ERR):
+        for k in range(N_ERR):
+            P[r, k] = 0.0
+            P[k, r] = 0.0
+        P[r, r] = var
+    st[VEL] = 0.0
+    st[VEL + 1] = 0.0
+
+
+@njit
 def init_cov(st, mx, pr, yaw, tilt_var, yaw_var):
-    """Attitude block for the set-up (tilt and yaw uncorrelated), bias block on present axes."""
+    """Attitude block for the set-up (tilt and yaw uncorrelated), bias block on present axes,
+    velocity restarted."""
     P = mx[MAT_P]
     setup = int(pr[PR_SETUP])
     for i in range(3):
@@ -35,6 +54,7 @@ def init_cov(st, mx, pr, yaw, tilt_var, yaw_var):
             P[i, j] = 0.0
             P[i, 3 + j] = 0.0
             P[3 + i, j] = 0.0
+    reset_velocity(st, mx, pr)
     if setup == SETUP_FULL:
         P[0, 0] = tilt_var
         P[1, 1] = tilt_var
@@ -51,7 +71,7 @@ def init_cov(st, mx, pr, yaw, tilt_var, yaw_var):
 def reset_yaw_cov(st, mx, yaw_var):
     """Yaw error replaced by an independent one (yaw reset or first alignment)."""
     P = mx[MAT_P]
-    for k in range(6):
+    for k in range(N_ERR):
         P[2, k] = 0.0
         P[k, 2] = 0.0
     P[2, 2] = yaw_var
@@ -76,24 +96,38 @@ def inflate_tilt(st, mx, pr, var):
 # ---- update, injection, gating ------------------------------------------------------------------
 
 @njit
-def scalar_update(P, dx, h, nu0, r, ph) -> float:
+def scalar_update(P, dx, h, nu0, r, ph, consider) -> float:
     """Sequential scalar update of (P, dx) with row h; nu0 is the innovation at the
-    linearisation point. Returns this row's NIS term."""
+    linearisation point. Returns this row's NIS term.
+
+    ``consider``: bit mask of error states that the measurement depends on but must not move
+    (Schmidt's consider states): their gain is zero, their own covariance block is kept, their
+    correlation with the updated states is updated (P_xc -= K_x (h P)_c)."""
     s = r
-    for i in range(6):
+    for i in range(N_ERR):
         acc = 0.0
-        for j in range(6):
+        for j in range(N_ERR):
             acc += P[i, j] * h[j]
         ph[i] = acc
         s += h[i] * acc
     nu = nu0
-    for i in range(6):
+    for i in range(N_ERR):
         nu -= h[i] * dx[i]
-    for i in range(6):
-        dx[i] += ph[i] * nu / s                    # K = P h / s
-    for i in range(6):
-        for j in range(6):
-            P[i, j] -= ph[i] * ph[j] / s           # P -= K s K^T (symmetric by construction)
+    if consider == 0:
+        for i in range(N_ERR):
+            dx[i] += ph[i] * nu / s                # K = P h / s
+        for i in range(N_ERR):
+            for j in range(N_ERR):
+                P[i, j] -= ph[i] * ph[j] / s       # P -= K s K^T (symmetric by construction)
+        return nu * nu / s
+    for i in range(N_ERR):
+        if not (consider >> i) & 1:
+            dx[i] += ph[i] * nu / s
+    for i in range(N_ERR):
+        ci = (consider >> i) & 1
+        for j in range(N_ERR):
+            if not (ci and (consider >> j) & 1):
+                P[i, j] -= ph[i] * ph[j] / s
     return nu * nu / s
 
 
@@ -102,10 +136,10 @@ def begin_gated(st, mx):
     """Copy P into the scratch and zero the scratch error state."""
     P = mx[MAT_P]
     Ps = mx[MAT_P_TRIAL]
-    for i in range(6):
-        for j in range(6):
+    for i in range(N_ERR):
+        for j in range(N_ERR):
             Ps[i, j] = P[i, j]
-    for k in range(6):
+    for k in range(N_ERR):
         st[DX_TRIAL + k] = 0.0
 
 
@@ -114,19 +148,19 @@ def commit_gated(st, mx, pr):
     """The trial update becomes the update: P and dx from the scratch, then injected."""
     P = mx[MAT_P]
     Ps = mx[MAT_P_TRIAL]
-    for i in range(6):
-        for j in range(6):
+    for i in range(N_ERR):
+        for j in range(N_ERR):
             P[i, j] = Ps[i, j]
-    for k in range(6):
+    for k in range(N_ERR):
         st[DX + k] = st[DX_TRIAL + k]
     inject(st, mx, pr)
 
 
 @njit
 def inject(st, mx, pr):
-    """Error injection and reset: q <- Exp(psi) q (the error of eq. 17), b <- b - db, dx <- 0
-    (set-up constraints re-imposed exactly); full set-up: P transformed by the reset Jacobian
-    I + [psi/2 x]."""
+    """Error injection and reset: q <- Exp(psi) q (the error of eq. 17), b <- b - db,
+    v <- v + dv, dx <- 0 (set-up constraints re-imposed exactly); full set-up: P transformed by
+    the reset Jacobian I + [psi/2 x]."""
     q = st[QUAT:QUAT + 4]
     dq = st[QUAT_TMP:QUAT_TMP + 4]
     tmp = st[QUAT_TMP2:QUAT_TMP2 + 4]
@@ -160,6 +194,8 @@ def inject(st, mx, pr):
         euler_to_quat(yaw, pitch if setup == SETUP_LEVELED else 0.0, 0.0, q)
     for i in range(3):
         st[BIAS + i] -= st[DX + 3 + i]
+    st[VEL] += st[DX + ERR_VEL]
+    st[VEL + 1] += st[DX + ERR_VEL + 1]
     if setup == SETUP_FULL:
         P = mx[MAT_P]
         G = mx[MAT_T1]
@@ -180,29 +216,30 @@ def inject(st, mx, pr):
                 for k in range(3):
                     a += T[i, k] * G[j, k]
                 P[i, j] = a
-        for j in range(3):                        # P_ab = G P_ab
-            c0, c1, c2 = P[0, 3 + j], P[1, 3 + j], P[2, 3 + j]
+        for j in range(3, N_ERR):                 # P_ab = G P_ab, P_av = G P_av
+            c0, c1, c2 = P[0, j], P[1, j], P[2, j]
             for i in range(3):
-                P[i, 3 + j] = G[i, 0] * c0 + G[i, 1] * c1 + G[i, 2] * c2
-                P[3 + j, i] = P[i, 3 + j]
-    for k in range(6):
+                P[i, j] = G[i, 0] * c0 + G[i, 1] * c1 + G[i, 2] * c2
+                P[j, i] = P[i, j]
+    for k in range(N_ERR):
         st[DX + k] = 0.0
 
 
 @njit
-def gated_rows(st, mx, pr, n_rows, nus, hs, r_gate, r_upd, gate) -> float:
+def gated_rows(st, mx, pr, n_rows, nus, hs, r_gate, r_upd, gate, consider) -> float:
     """Robust update of the rows: their joint NIS with the single-sample variance r_gate is
     tested against the gate (returns it, nothing applied, if beyond); below the gate the
     sequential update with r_upd is committed, with Huber weighting (r_upd scaled by
     sqrt(nis / n) / k once the normalised innovation exceeds k) so that one large residual
-    moves the state by a bounded step. Returns the NIS; negative if applied."""
+    moves the state by a bounded step. Returns the NIS; negative if applied. ``consider``: see
+    :func:`scalar_update`."""
     Ps = mx[MAT_P_TRIAL]
-    dxs = st[DX_TRIAL:DX_TRIAL + 6]
-    ph = st[PH:PH + 6]
+    dxs = st[DX_TRIAL:DX_TRIAL + N_ERR]
+    ph = st[PH:PH + N_ERR]
     begin_gated(st, mx)
     nis = 0.0
     for i in range(n_rows):
-        nis += scalar_update(Ps, dxs, hs[i], nus[i], r_gate, ph)
+        nis += scalar_update(Ps, dxs, hs[i], nus[i], r_gate, ph, consider)
     if nis > gate:
         return nis
     k = pr[PR_HUBER_K]
@@ -211,7 +248,7 @@ def gated_rows(st, mx, pr, n_rows, nus, hs, r_gate, r_upd, gate) -> float:
     if r != r_gate:
         begin_gated(st, mx)
         for i in range(n_rows):
-            scalar_update(Ps, dxs, hs[i], nus[i], r, ph)
+            scalar_update(Ps, dxs, hs[i], nus[i], r, ph, consider)
     commit_gated(st, mx, pr)
     return -1.0 - nis
 
@@ -232,17 +269,22 @@ def rejected_too_long(xi, slot, t, pr) -> bool:
 def yaw_rotate(st, mx, dyaw):
     """q <- qz(dyaw) q: changes the Euler yaw by dyaw, keeps pitch and roll. The tilt errors
     (north, east) turn with the attitude, so that the body's pitch/roll uncertainty is kept
-    (leveled: the tilt variance stays on the pitch axis Rz(yaw) e_y)."""
+    (leveled: the tilt variance stays on the pitch axis Rz(yaw) e_y); so does the velocity,
+    which was integrated in the heading now corrected."""
     P = mx[MAT_P]
     c, s = math.cos(dyaw), math.sin(dyaw)
-    for j in range(6):                        # rows: P <- R P
-        a0, a1 = P[0, j], P[1, j]
-        P[0, j] = c * a0 - s * a1
-        P[1, j] = s * a0 + c * a1
-    for i in range(6):                        # columns: P <- P R^T
-        a0, a1 = P[i, 0], P[i, 1]
-        P[i, 0] = c * a0 - s * a1
-        P[i, 1] = s * a0 + c * a1
+    for a in (0, ERR_VEL):                    # the horizontal pairs (tilt; velocity)
+        for j in range(N_ERR):                # rows: P <- R P
+            a0, a1 = P[a, j], P[a + 1, j]
+            P[a, j] = c * a0 - s * a1
+            P[a + 1, j] = s * a0 + c * a1
+        for i in range(N_ERR):                # columns: P <- P R^T
+            a0, a1 = P[i, a], P[i, a + 1]
+            P[i, a] = c * a0 - s * a1
+            P[i, a + 1] = s * a0 + c * a1
+    vn, ve = st[VEL], st[VEL + 1]
+    st[VEL] = c * vn - s * ve
+    st[VEL + 1] = s * vn + c * ve
     q = st[QUAT:QUAT + 4]
     v = st[VEC_TMP:VEC_TMP + 3]
     dq = st[QUAT_TMP:QUAT_TMP + 4]
