@@ -209,7 +209,14 @@ class SerialReader(PortReader):
                 self.last_error = f"on_open: {e}"
 
     def _read(self, ser) -> bytes:
-        return ser.read(min(max(ser.in_waiting, 1), self.read_size))
+        data = ser.read(min(max(ser.in_waiting, 1), self.read_size))
+        if len(data) == 1:
+            # woke on the first byte of a device's write: the rest is there already, and one read
+            # of it halves the deliveries (recorder record, parser call) per write
+            n = ser.in_waiting
+            if n:
+                data += ser.read(min(n, self.read_size - 1))
+        return data
 
     def _close(self, ser) -> None:
         self._ser = None

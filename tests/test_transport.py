@@ -92,6 +92,23 @@ def test_frames_from_pty_with_injected_clock_and_recorder(pty_pair, reader_facto
     assert sorted(x.t_ns for x in records) == [x.t_ns for x in records]
 
 
+def test_one_write_is_one_read(pty_pair, reader_factory):
+    """A device's write (here 20 frames of ~40 bytes, 30 ms apart) reaches the parser in one
+    read, not as its first byte and then the rest (twice the recorder records and parser calls);
+    a reader woken late may join two writes, never split one."""
+    master, path = pty_pair
+    sink = Collect()
+    r = reader_factory("imu", path, BridgeParser(), sink)
+    assert wait_for(lambda: r.state == "open")
+    writes = [b"".join(encode_frame(0x12, 4 * i + k, 1000 * i, [i, k, 3]) for k in range(4)) for i in range(20)]
+    for w in writes:
+        os.write(master, w)
+        time.sleep(0.03)
+    assert wait_for(lambda: len(sink.items) == 80)
+    assert r.status()["bytes"] == sum(map(len, writes))
+    assert r.counters["reads"] <= len(writes)
+
+
 def test_write_and_on_open_hook(pty_pair, reader_factory):
     master, path = pty_pair
     r = reader_factory("gnss_a", path, BridgeParser(), Collect(),
