@@ -281,9 +281,12 @@ class Daemon:
             est = self.pipeline.estimator
             ev = est.last_fix
             age = None if ev is None or ev.t_ns < 0 else (now - ev.t_ns) * 1e-9
-            interval = max((h.interval_s for n, h in streams.items() if n != IMU_PORT), default=1.0)
-            status["fusion"] = fusion_status(est, self.fixer.status(), age,
-                                             age is None or age > 2.0 * interval + 1.0)
+            receivers = [h for n, h in streams.items() if n != IMU_PORT]
+            interval = max((h.interval_s for h in receivers), default=1.0)
+            # no pair without both receivers: stale as soon as one is silent or lost (service.health),
+            # or when no paired epoch came for 2 intervals + 1 s though both deliver
+            stale = age is None or age > 2.0 * interval + 1.0 or any(h.state != "ok" for h in receivers)
+            status["fusion"] = fusion_status(est, self.fixer.status(), age, stale)
         if self.nmea is not None:
             status["nmea"] = self.nmea.status()
         return status
