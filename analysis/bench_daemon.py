@@ -10,8 +10,8 @@ session subscribed to the status key alone):
 
 * ``cpu`` -- utime + stime of /proc/<pid>/stat over the span, in % of one core;
 * ``rss`` / ``rss_peak`` -- VmRSS / VmHWM of /proc/<pid>/status (MB); ``threads`` -- Threads;
-* ``loop rate`` / ``worst lag`` -- the median of the status messages' ``loop.rate_hz`` and
-  ``loop.worst_lag_ms`` over the span (and their max);
+* ``loop rate`` / ``worst lag`` -- the median of the periodic status messages' ``loop.rate_hz``
+  and ``loop.worst_lag_ms`` over the span (and the min / max);
 * the simulator's CPU beside it, and the 1-minute load average at the end of each run (the
   machine is shared: report it with every figure).
 
@@ -160,7 +160,8 @@ class Rig:
         threading.Thread(target=self.daemon.stderr.read, daemon=True).start()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def stop(self) -> None:
+        """SIGTERM to the daemon and the simulator (the directory stays until __exit__)."""
         for p in (self.daemon, self.sim):
             if p is not None and p.poll() is None:
                 p.send_signal(signal.SIGTERM)
@@ -171,6 +172,9 @@ class Rig:
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
         self._tmp.cleanup()
 
 
@@ -206,6 +210,18 @@ class Collector:
         self.session.close()
 
 
+def periodic_status(status: list[dict], period_s: float = 1.0) -> list[dict]:
+    """The periodic status messages (one per period): a status sent at once for an alarm covers
+    only part of a period (its rate and lag are of the period so far), so each one closer than half
+    a period to the last kept is left out."""
+    out, last = [], None
+    for m in sorted(status, key=lambda m: m["t_mono_ns"]):
+        if last is None or m["t_mono_ns"] - last >= 0.5 * period_s * 1e9:
+            out.append(m)
+            last = m["t_mono_ns"]
+    return out
+
+
 def _subscribers(port: int, n: int) -> list:
     out = []
     for _ in range(n):
@@ -235,8 +251,9 @@ def measure(n_subscribers: int, span_s: float, settle_s: float = SETTLE_S) -> di
                 sub.undeclare()
                 s.close()
             col.close()
-    rates = [m["loop"]["rate_hz"] for m in status]
-    lags = [m["loop"]["worst_lag_ms"] for m in status]
+    periodic = periodic_status(status)
+    rates = [m["loop"]["rate_hz"] for m in periodic]
+    lags = [m["loop"]["worst_lag_ms"] for m in periodic]
     wall = w1 - w0
     fusion = status[-1].get("fusion") if status else None
     return {"subscribers": n_subscribers, "span_s": round(wall, 1),

@@ -9,6 +9,12 @@ the one host, so the figure covers the simulated bridge's write, the pty, the da
 parse, loop and publication, and zenoh to another process. Reported over ``SPAN_S`` after READY
 and a settling time, split by ``yaw_rate_dps`` into still (|rate| < 1 deg/s) and turning:
 p50, p99, p99.9, max, with the 1-minute load average (the machine is shared).
+
+Where the time goes: after the run the daemon's recording is replayed (``service.replay``, the
+same parsers and loop, deterministic), which gives for each attitude sample the read time of the
+record that produced it; so each latency splits into *sample -> read by the daemon* (the
+simulated bridge's write schedule and lateness, the pty, the reader thread's wake-up) and *read
+-> subscriber* (parse, decode, loop, JSON, zenoh, the subscriber's process).
 """
 
 from __future__ import annotations
@@ -20,6 +26,9 @@ import time
 import numpy as np
 
 from analysis.bench_daemon import SETTLE_S, Collector, Rig, connect, load_average
+from drivers.recording import RecordingReader
+from service.daemon import load_pipeline
+from service.replay import replay
 
 SPAN_S = 60.0
 
@@ -55,28 +64,55 @@ def measure(span_s: float, settle_s: float = SETTLE_S) -> dict:
             recording.set()
             time.sleep(span_s)
             recording.clear()
+            load = load_average()
         finally:
             sub.undeclare()
             session.close()
             col.close()
-    still, turning = [], []
+        rig.stop()                                  # the recording closed
+        read_ns = read_times(rig.dir / "compass.toml", rig.dir / "rec")
+    still, turning, to_read, from_read = [], [], [], []
     for t, data in stamps:
         msg = json.loads(data)
         lat_ms = (t - msg["t_mono_ns"]) * 1e-6
         rate = msg.get("yaw_rate_dps")
         (still if rate is not None and abs(rate) < 1.0 else turning).append(lat_ms)
+        t_read = read_ns.get(msg["t_mono_ns"])
+        if t_read is not None:
+            to_read.append((t_read - msg["t_mono_ns"]) * 1e-6)
+            from_read.append((t - t_read) * 1e-6)
     return {"still": _quantiles(still), "turning": _quantiles(turning),
-            "all": _quantiles(still + turning), "load_avg": load_average()}
+            "all": _quantiles(still + turning), "sample_to_read": _quantiles(to_read),
+            "read_to_subscriber": _quantiles(from_read), "load_avg": load}
+
+
+def read_times(config, recording) -> dict[int, int]:
+    """t_mono_ns of each attitude sample of a replay of RECORDING -> the read time of the record
+    after which the loop published it."""
+    _, pipeline = load_pipeline(config)
+    current = [0]
+
+    def records():
+        for rec in RecordingReader(recording):
+            current[0] = rec.t_ns
+            yield rec
+
+    out: dict[int, int] = {}
+    replay(pipeline, records(), lambda payload: out.setdefault(payload["t_mono_ns"], current[0]))
+    return out
 
 
 def run(quick: bool = False) -> list[dict]:
     m = measure(8.0 if quick else SPAN_S, settle_s=5.0 if quick else SETTLE_S)
     rows = []
-    for part in ("all", "still", "turning"):
+    names = {"all": "attitude sample -> subscriber, all", "still": "attitude sample -> subscriber, still",
+             "turning": "attitude sample -> subscriber, turning",
+             "sample_to_read": "  of which sample -> daemon read", "read_to_subscriber": "  of which read -> subscriber"}
+    for part, name in names.items():
         q = m[part]
         if not q["n"]:
             continue
-        rows.append({"name": f"attitude sample -> subscriber, {part}", "value": q["p50"], "unit": "ms p50",
+        rows.append({"name": name, "value": q["p50"], "unit": "ms p50",
                      "p99": q["p99"], "p999": q["p999"], "max": q["max"], "n": q["n"],
                      "load_avg": round(m["load_avg"], 2)})
     return rows
