@@ -15,8 +15,12 @@ clock. What must hold (the issue "Field faults"):
   with a sigma that says so (before: 7-8 deg off, labelled ``gnss_fixed`` with a 229 deg sigma);
 * receiver b away: ``gnss_b_silent`` / ``gnss_b_lost`` raised and ``fusion.gnss.state`` not
   ``fixed`` within 1 s of its first missed epoch, the attitude stream going on; after the return
-  the alarms cleared, the heading within 3 deg of the truth throughout; the GNSS state fixed
-  again within 10 s (xfail: it is not, see the test).
+  the alarms cleared, the heading within 3 deg of the truth throughout, the GNSS state fixed
+  again within 10 s.
+
+The daemon's [gnss_dd] sigmas are the simulator's error model (config/sim.toml): with the
+defaults (phase 0.004 cycles, a third of the simulated noise) the correct integers fail the phase
+chi2 at most epochs (chi2 19-50 for 4 dof), so a fix lost is not found again.
 
 The measured times (alarm, GNSS-only heading, first inertial sample, heading back) are written
 to ``faults-results.json`` in the run's directory.
@@ -92,6 +96,12 @@ def run(tmp_path_factory):
         dir = "{d / 'rec'}"
         [state]
         dir = "{d / 'state'}"
+        [gnss_dd]
+        sigma_phase_cyc = 0.012
+        sigma_code_m = 0.77
+        [fusion]
+        baseline_length_m = 0.20
+        gnss_latency_s = 0.075
         """) + ubx_receivers(d))
     procs = []
     sd = SimDaemon(d, _launcher(procs), zport, scen, cfg)
@@ -241,9 +251,6 @@ def test_status_follows_a_receiver_loss(run):
         "heading_back_s": rec}
 
 
-@pytest.mark.xfail(strict=True, reason="after receiver b's port comes back the float baseline is ~0.3 m "
-                   "off and every candidate fails the phase chi2 (no slip flagged, the truth's integers "
-                   "unchanged): not fixed again within 20 s (core/gnss or the simulator's reconnect; open)")
 def test_gnss_fixes_again_after_a_receiver_loss(run):
     sd, truth, status, attitude, fix, inertial, results = run
     e = _ns(truth, _fault(truth, GNSS_B_UNPLUGGED).t_end_s)
