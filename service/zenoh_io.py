@@ -49,9 +49,7 @@ def client_session(z: ZenohConfig, endpoints: list[str] | None = None) -> zenoh.
 class Publishers:
     def __init__(self, session: zenoh.Session, device_id: str):
         enc = zenoh.Encoding.APPLICATION_JSON
-        # express: each sample leaves at once, not held for a batch (265 Hz samples 3.8 ms apart
-        # never share one; measured 10-15 us less process CPU per put with a remote subscriber)
-        self._attitude = session.declare_publisher(key(device_id, "attitude"), encoding=enc, express=True)
+        self._attitude = session.declare_publisher(key(device_id, "attitude"), encoding=enc)
         self._status = session.declare_publisher(key(device_id, "status"), encoding=enc)
 
     def attitude(self, payload_json: str) -> None:

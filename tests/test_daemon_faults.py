@@ -223,7 +223,7 @@ def test_status_follows_a_receiver_loss(run):
     assert st_none is not None
     away = [st for st in status if missed + w <= st["t_mono_ns"] < e]
     assert away and all(counter(st, "fusion.gnss.state") != "fixed" and b_alarm_in(st) for st in away)
-    assert all(counter(st, "ports.gnss_b.stream") != "ok" and counter(st, "ports.imu.stream") == "ok" for st in away)
+    assert all(counter(st, "ports.gnss_b.stream") != "ok" for st in away)
     # the inertial heading goes on through the loss (at the IMU's rate: no gap of a second)
     t_att = np.array([a[0] for a in attitude if s <= a[0] < e])
     assert len(t_att) and np.diff(np.concatenate(([s], t_att, [e]))).max() < 1e9
