@@ -39,7 +39,7 @@ import pytest
 
 from procs import (SimDaemon, Subscription, alarm_events, counter, faults_toml, first_alarm_event,
                    first_status, recovery_s, ubx_receivers, write_scenario, yaw_errors_deg)
-from conftest import REPO, _free_port
+from conftest import REPO, free_loopback_port as _free_port
 
 SCENARIO = """\
 source = "world"
@@ -49,11 +49,13 @@ duration_s = 0.0
 seed = 5
 """
 
-IMU_SILENT = {"kind": "port_silent", "target": "imu", "t_start_s": 25.0, "t_end_s": 35.0}
-IMU_UNPLUGGED = {"kind": "port_unplugged", "target": "imu", "t_start_s": 50.0, "t_end_s": 60.0}
-GNSS_B_UNPLUGGED = {"kind": "port_unplugged", "target": "gnss_b", "t_start_s": 75.0, "t_end_s": 90.0}
+# the first fault at 55 s: the daemon is up and fixed by then even when numba recompiles its
+# kernels at start-up (about 40 s after a change to them, on a loaded machine)
+IMU_SILENT = {"kind": "port_silent", "target": "imu", "t_start_s": 55.0, "t_end_s": 65.0}
+IMU_UNPLUGGED = {"kind": "port_unplugged", "target": "imu", "t_start_s": 80.0, "t_end_s": 90.0}
+GNSS_B_UNPLUGGED = {"kind": "port_unplugged", "target": "gnss_b", "t_start_s": 105.0, "t_end_s": 120.0}
 FAULTS = [IMU_SILENT, IMU_UNPLUGGED, GNSS_B_UNPLUGGED]
-END_S = 110.0
+END_S = 140.0
 
 ALARM_S = 1.0                  # the issue's "status and alarms right within 1 s"
 RECONNECT_S = 3.0              # an unplugged port: the reader's back-off (at most 2 s) and a reopen

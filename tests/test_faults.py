@@ -55,10 +55,7 @@ TAIL_S = 2.0                   # the quiet window after the last fault ends this
 
 # Daemon behaviour the issue asks for that is not there yet (test id -> reason): strict xfails,
 # so that the test fails, and the marker must go, once the daemon does it.
-NOT_YET = {
-    "port_silent-gnss_b": "daemon: fusion.gnss.state stays fixed until no paired epoch came for 2 intervals + 1 s "
-                          "(about 2 s after the first missed epoch); the issue asks for it within 1 s",
-}
+NOT_YET: dict[str, str] = {}
 
 
 def _ids(f) -> str:

@@ -2,7 +2,7 @@
 receiver's own epoch interval (a 30 s-epoch receiver is not silent between its epochs), an
 unplugged port is lost at once, the gyro rate is measured from the samples' own times, and
 alarms raise and clear once each, with their times. The daemon's use of them, with the simulator
-and its faults: tests/test_faults.py."""
+and its faults: tests/test_faults.py and tests/test_daemon_faults.py."""
 
 from __future__ import annotations
 
