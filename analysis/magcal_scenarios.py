@@ -265,12 +265,15 @@ class FusionRun:
     pipeline: object
 
 
-def run_fusion(sim_file: str) -> FusionRun:
+def run_fusion(sim_file: str, overrides: dict[str, dict] | None = None) -> FusionRun:
     """A simulator scenario through the daemon's pipeline and fusion, as ``compass replay`` runs
     a recording: real GNSS observations, the fixer (float filter, Extended LAMBDA, integrity),
-    the inertial filter and the aiding switch; the error against the scenario's truth."""
+    the inertial filter and the aiding switch; the error against the scenario's truth.
+    ``overrides`` replaces keys of the file's tables (``{"scenario": {"seed": 4}}``)."""
     data = tomllib.loads(Path(sim_file).read_text())
     data.pop("source", None)
+    for table, keys in (overrides or {}).items():
+        data[table] = {**data.get(table, {}), **keys}
     sc = load_scenario(data, sim_file)
     rx = {r: {"type": getattr(sc.gnss, r).type, "port": "unused"} for r in "ab"}
     cfg = from_dict({"imu": {"port": "unused", "setup": sc.imu.setup}, "gnss_dd": SIM_DD, "gnss": rx})
