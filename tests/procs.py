@@ -49,6 +49,16 @@ def write_scenario(d: Path, body: str, truth: str = "", name: str = "scenario.to
     return path
 
 
+# The daemon's [gnss_dd] for a simulated run: the simulator's GNSS error model, as config/sim.toml
+# derives it (with the defaults, 0.004 cycles, the phase check refuses the true integers of a
+# simulated sky after a fault has lost the fix).
+SIM_GNSS_DD = textwrap.dedent("""\
+    [gnss_dd]
+    sigma_phase_cyc = 0.012
+    sigma_code_m = 0.77
+    """)
+
+
 def ubx_receivers(d: Path) -> str:
     """The daemon's [gnss.a] and [gnss.b]: u-blox receivers on the simulator's ports in D."""
     return textwrap.dedent(f"""\

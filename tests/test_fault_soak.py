@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from fault_judge import judge
-from procs import SimDaemon, counter, faults_toml, first_status, ubx_receivers, write_scenario
+from procs import SIM_GNSS_DD, SimDaemon, counter, faults_toml, first_status, ubx_receivers, write_scenario
 from sim.faults import KINDS
 from sim.scenario import load_scenario
 
@@ -92,7 +92,7 @@ def soak(tmp_path, free_port, write_config, compass, faults: list[dict], end_s: 
     """Run FAULTS (dicts of [[faults]] keys) until scenario time END_S and judge them."""
     scen = write_scenario(tmp_path, SCENARIO + faults_toml(faults))
     zport = free_port()
-    cfg = write_config(str(tmp_path / "imu"), zport, extra=ubx_receivers(tmp_path) + textwrap.dedent("""\
+    cfg = write_config(str(tmp_path / "imu"), zport, extra=ubx_receivers(tmp_path) + SIM_GNSS_DD + textwrap.dedent("""\
         [output]
         attitude_decimation = 5
         """))

@@ -21,7 +21,7 @@ import pytest
 
 from conftest import free_loopback_port, config_file
 from fault_judge import RECOVER_S, TOL_DEG, judge
-from procs import SimDaemon, counter, faults_toml, first_status, recovery_s, ubx_receivers, write_scenario, yaw_errors_deg
+from procs import SIM_GNSS_DD, SimDaemon, counter, faults_toml, first_status, recovery_s, ubx_receivers, write_scenario, yaw_errors_deg
 from sim.faults import KINDS
 
 RATE_HZ = 265.0
@@ -89,7 +89,7 @@ def faults_run(tmp_path_factory, compass_module):
     d = tmp_path_factory.mktemp("faults")
     scen = write_scenario(d, SCENARIO + faults_toml(FAULTS))
     zport = free_loopback_port()
-    cfg = config_file(d, str(d / "imu"), zport, extra=ubx_receivers(d) + textwrap.dedent("""\
+    cfg = config_file(d, str(d / "imu"), zport, extra=ubx_receivers(d) + SIM_GNSS_DD + textwrap.dedent("""\
         [output]
         attitude_decimation = 5
         """))
