@@ -15,8 +15,10 @@ minutes.
 from __future__ import annotations
 
 import json
+import math
 import textwrap
 
+import numpy as np
 import pytest
 
 from conftest import free_loopback_port, config_file
@@ -109,10 +111,11 @@ def faults_run(tmp_path_factory, compass_module):
     res = {"dir": str(d), "finished": finished, "alive": alive, "returncodes": run.returncodes,
            "daemon_stderr": run.stderr("daemon"), "sim_stderr": run.stderr("sim"), "truth": truth,
            "end_s": round(end_s, 1), "first_fixed_s": None if fixed is None else round((fixed["t_mono_ns"] - t0) * 1e-9, 2),
-           "rows": rows, "windows": windows, "by_fault": by_fault, "quiet": quiet}
+           "rows": rows, "windows": windows, "by_fault": by_fault, "quiet": quiet,
+           "errors": yaw_errors_deg(attitude, truth)}
     (d / "samples.json").write_text(json.dumps({"status": status, "attitude": attitude, "fix": fixes}))
     (d / "faults-results.json").write_text(json.dumps(
-        {k: v for k, v in res.items() if k not in ("truth", "daemon_stderr", "sim_stderr")}, indent=1, default=str))
+        {k: v for k, v in res.items() if k not in ("truth", "daemon_stderr", "sim_stderr", "errors")}, indent=1, default=str))
     print(f"\nfault run in {d}: first fixed status {res['first_fixed_s']} s, ended at {res['end_s']} s")
     for r in rows:
         print(f"  {r['kind']:16s} {r['target']:6s} [{r['t_start_s']}, {r['t_end_s']}) alarms {r['alarms_seen']} "
@@ -157,3 +160,35 @@ def test_no_good_frame_lost_between_faults(faults_run):
 def test_the_schedule_covers_every_kind():
     assert sorted(f["kind"] for f in FAULTS) == sorted(KINDS)
     assert all(a["t_end_s"] < b["t_start_s"] for a, b in zip(FAULTS, FAULTS[1:])) and FAULTS[0]["t_start_s"] >= FIRST_S
+
+
+SIGMA_COVER = 5.0              # the issue's bound: never more than 5 sigma off ...
+SIGMA_COVER_S = 2.0            # ... for more than 2 s after the event (issue 16)
+# The published sigma does not yet cover a gyro glitch in valid frames: nothing flags it, so the
+# inertial yaw is 50 deg off with a sub-degree sigma until the attitude priors widen and drop
+# (measured: 22.7 s beyond 5 sigma, at most 100 sigma).
+SIGMA_NOT_YET = {"gyro_glitch-imu": "no flag marks a glitch in valid frames: the yaw sigma is not "
+                                    "inflated until the fixer's priors widen and drop (~20 s)"}
+
+
+@pytest.mark.parametrize("index", [
+    pytest.param(i, id=_ids(f), marks=[pytest.mark.xfail(strict=True, reason=SIGMA_NOT_YET[_ids(f)])]
+                 if _ids(f) in SIGMA_NOT_YET else [])
+    for i, f in enumerate(FAULTS)])
+def test_published_sigma_covers_the_error_after_the_fault(faults_run, index):
+    """From the fault's end to the next fault's start (or the run's end), the published yaw is
+    more than 5 sigma_yaw_deg from the truth for at most 2 s in all."""
+    row = faults_run["rows"][index]
+    if "unjudged" in row:
+        pytest.skip(f"the simulator was {row['sim_late_ms']:.0f} ms late around this fault (machine load)")
+    faults = faults_run["truth"].faults
+    f = faults[index]
+    t_to = faults[index + 1].start_mono_ns if index + 1 < len(faults) else math.inf
+    e = faults_run["errors"]
+    sel = e[(e[:, 0] >= f.end_mono_ns) & (e[:, 0] < t_to)]
+    assert len(sel) > 0, "no attitude sample after the fault"
+    dt_s = np.diff(sel[:, 0], append=sel[-1, 0]) * 1e-9
+    beyond = ~(np.abs(sel[:, 1]) <= SIGMA_COVER * sel[:, 2])        # a null sigma counts as beyond
+    assert dt_s[beyond].sum() <= SIGMA_COVER_S, (
+        f"{dt_s[beyond].sum():.2f} s beyond {SIGMA_COVER} sigma, at most "
+        f"{np.nanmax(np.abs(sel[:, 1]) / sel[:, 2]):.1f} sigma")
