@@ -205,3 +205,85 @@ def test_posterior_is_calibrated_on_problems_drawn_from_the_model():
         assert wrong[acc].sum() <= stats.poisson.ppf(0.999, max(expected, 1e-9))
     # and not vacuous: the accepted ones at 0.3 do include wrong fixes, as predicted
     assert wrong[p <= 0.3].sum() >= 0.15 * float(np.sum(p[p <= 0.3]))
+
+
+def _lattice_tail_numpy(d, x_from, x_ref, listed, span=200.0, tie=1e-9):
+    """The lattice tail in numpy, written from its definition (fail_prob's docstring): the
+    count bound's steps cut [x_from, x_from + span], N constant on each piece."""
+    d = np.asarray(d, dtype=float)
+    if not math.isfinite(x_from) or d.size == 0:
+        return 0.0
+    x_end = x_from + span
+    cuts = [np.array([x_from, x_end])]
+    for di in d:
+        k0 = math.floor(2.0 * math.sqrt(max(x_from, 0.0) * di) * (1.0 + tie)) + 1
+        k1 = math.floor(2.0 * math.sqrt(x_end * di))
+        if k1 >= k0:
+            cuts.append(np.arange(k0, k1 + 1, dtype=float) ** 2 / (4.0 * di))
+    x = np.unique(np.concatenate(cuts))
+    x = x[(x >= x_from) & (x <= x_end)]
+    a, b = x[:-1], x[1:]
+    k = 2.0 * np.sqrt(np.maximum(a, 0.0)[:, None] * d[None, :]) * (1.0 + tie)
+    n = np.prod(np.floor(k) + 1.0, axis=1) - listed
+    keep = n > 0.0
+    return float(np.sum(n[keep] * (np.exp(-(a[keep] - x_ref) / 2.0) - np.exp(-(b[keep] - x_ref) / 2.0))))
+
+
+def test_lattice_tail_kernel_is_the_numpy_definition():
+    """The numba tail (core.gnss.lattice_tail_kernels) against the numpy form above on random
+    variances, limits and listed counts, including the edge cases (no variance, infinite limit,
+    a limit below zero)."""
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        k = int(rng.integers(0, 12))
+        d = np.exp(rng.uniform(np.log(1e-3), np.log(2.0), k))
+        x_from = float(rng.choice([rng.uniform(-5, 80), math.inf, 0.0]))
+        x_ref = x_from - rng.uniform(0, 60) if math.isfinite(x_from) else 0.0
+        listed = int(rng.integers(0, 5))
+        want = _lattice_tail_numpy(d, x_from, x_ref, listed)
+        got = lattice_tail(d, x_from, x_ref, listed)
+        # a count exp(log N) within ulps of an integer `listed` adds ~1e-16 N of a weight
+        scale = 0.0
+        if math.isfinite(x_from) and k:
+            n_end = np.prod(np.floor(2.0 * np.sqrt((x_from + 200.0) * d)) + 1.0)
+            scale = n_end * math.exp(-(x_from - x_ref) / 2.0)
+        assert got == pytest.approx(want, rel=1e-12, abs=1e-12 * scale + 1e-300)
+
+
+def _posterior_triples_reference(triples, prior):
+    """posterior_triples as a per-triple loop over the numpy tail (the form the kernel replaced)."""
+    s1 = np.asarray(triples.sqnorm, dtype=float)
+    ok = np.isfinite(s1)
+    q1 = s1[ok] + prior_terms(triples.baseline_lsq_m[ok], triples.cov_lsq_m2, prior)
+    ref = q1.min()
+    s2 = np.asarray(triples.sqnorm_second, dtype=float)[ok]
+    q2 = np.full(len(s2), np.inf)
+    f2 = np.isfinite(s2)
+    q2[f2] = s2[f2] + prior_terms(triples.baseline_lsq_second_m[ok][f2], triples.cov_lsq_m2, prior)
+    mass = float(np.sum(np.exp(-(q1 - ref) / 2.0)) + np.sum(np.exp(-(q2 - ref) / 2.0)))
+    least = sum(math.log(s * s) for v, s in ((prior.length_m, prior.sigma_length_m),
+                                             (prior.yaw_rad, prior.sigma_yaw_rad),
+                                             (prior.pitch_rad, prior.sigma_pitch_rad))
+                if math.isfinite(v) and s > 0.0)
+    for s2_t in s2:
+        mass += _lattice_tail_numpy(triples.inner_variances, s2_t, ref - least, 2)
+    return 1.0 - 1.0 / mass
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_posterior_of_many_triples_matches_the_per_triple_reference(seed):
+    """Length-constrained searches at 0.2-1 m with 5-8 satellites (hundreds of feasible triples at
+    1 m): the posterior through the summed numba tail equals the per-triple numpy loop."""
+    rng = np.random.default_rng(300 + seed)
+    los, el = random_sky(5 + seed % 4, rng)
+    length = (0.2, 0.5, 1.0)[seed % 3]
+    yaw, pitch = rng.uniform(0, 2 * math.pi), rng.uniform(-0.05, 0.05)
+    r = baseline_enu(length, yaw, pitch)
+    pr_ = single_epoch_problem(los, el, r, rng, sigma_phase_m=0.006, sigma_code_m=0.3)
+    res = constrained_search(pr_.a_hat, pr_.Q, pr_.G, pr_.phi, [int(i) for i in pr_.primary], m=2,
+                             length_m=length, dlength_m=0.06, dd_phase_cov_cyc2=pr_.phase_cov)
+    assert res.triples is not None and len(res.triples.sqnorm) >= 1
+    for prior in (AttitudePrior(length, 0.005), AttitudePrior(length, 0.005, yaw, 10 * DEG, pitch, DEG)):
+        post = posterior_triples(res.triples, prior)
+        want = _posterior_triples_reference(res.triples, prior)
+        assert post.p_search == pytest.approx(max(want, 0.0), rel=1e-9, abs=1e-15)

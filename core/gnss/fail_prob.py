@@ -48,16 +48,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from core.gnss.ambiguity import _kernels as K
+from core.gnss.lattice_tail_kernels import lattice_tail_one, lattice_tail_sum
 
 __all__ = ["AttitudePrior", "Posterior", "decorrelated_variances", "bootstrap_success",
            "lattice_tail", "posterior_triples", "posterior_candidates", "normal_tail",
            "normal_quantile", "window_half_width"]
 
-# integration span of the lattice tail beyond its lower limit (exp(-SPAN / 2) is negligible)
-TAIL_SPAN = 200.0
-# relative margin of the count bound: a vector whose squared norm ties the last listed one
-# (rounding) is counted
-TIE_RTOL = 1e-9
 # a yaw prior wider than this is no prior (a Gaussian on the circle would wrap)
 MAX_YAW_PRIOR_SIGMA_RAD = math.radians(60.0)
 
@@ -116,40 +112,14 @@ def bootstrap_success(d) -> float:
     return p
 
 
-def _log_count(x: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """log of ``prod_i (floor(2 sqrt(x d_i)) + 1)`` for each x: integer vectors with s <= x."""
-    k = 2.0 * np.sqrt(np.maximum(x, 0.0)[:, None] * d[None, :]) * (1.0 + TIE_RTOL)
-    return np.sum(np.log(np.floor(k) + 1.0), axis=1)
-
-
 def lattice_tail(d, x_from: float, x_ref: float, listed: int) -> float:
     """Upper bound of ``sum exp(-(s(z) - x_ref) / 2)`` over the vectors with ``s(z) >= x_from``
     that are not among the ``listed`` ones (all vectors with s < x_from are listed):
     ``1/2 int_{x_from}^inf exp(-(x - x_ref)/2) (N(x) - listed)^+ dx`` with the count bound N(x)
-    (module docstring), integrated exactly over its steps up to ``x_from + TAIL_SPAN``."""
-    d = np.asarray(d, dtype=float)
-    if not math.isfinite(x_from):
-        return 0.0
-    if d.size == 0:
-        return 0.0              # no free ambiguity: every vector is listed
-    x_end = x_from + TAIL_SPAN
-    # the steps of N: x = k^2 / (4 d_i)
-    cuts = [np.array([x_from, x_end])]
-    for di in d:
-        k0 = math.floor(2.0 * math.sqrt(max(x_from, 0.0) * di) * (1.0 + TIE_RTOL)) + 1
-        k1 = math.floor(2.0 * math.sqrt(x_end * di))
-        if k1 >= k0:
-            cuts.append(np.arange(k0, k1 + 1, dtype=float) ** 2 / (4.0 * di))
-    x = np.unique(np.concatenate(cuts))
-    x = x[(x >= x_from) & (x <= x_end)]
-    a, b = x[:-1], x[1:]
-    n = np.exp(_log_count(a, d)) - listed                  # constant on [a, b)
-    keep = n > 0.0
-    if not np.any(keep):
-        return 0.0
-    a, b, n = a[keep], b[keep], n[keep]
-    # 1/2 int_a^b exp(-(x - x_ref)/2) dx = exp(-(a - x_ref)/2) - exp(-(b - x_ref)/2)
-    return float(np.sum(n * (np.exp(-(a - x_ref) / 2.0) - np.exp(-(b - x_ref) / 2.0))))
+    (module docstring), integrated exactly over its steps up to ``x_from + TAIL_SPAN``
+    (``core.gnss.lattice_tail_kernels``)."""
+    d = np.ascontiguousarray(d, dtype=np.float64).reshape(-1)
+    return float(lattice_tail_one(d, float(x_from), float(x_ref), int(listed)))
 
 
 # ---- the posterior -------------------------------------------------------------------------------
@@ -245,8 +215,7 @@ def posterior_triples(triples, prior: AttitudePrior) -> Posterior:
     if d.size:
         # completions beyond each triple's second best: s >= s2, at most N(s) - 2 of them
         least = _least_prior_term(prior)
-        for s2_t in s2:
-            mass += lattice_tail(d, s2_t, ref - least, 2)
+        mass += lattice_tail_sum(d, np.ascontiguousarray(s2), ref - least, 2)
     p = max(0.0, 1.0 - 1.0 / mass) if mass > 0.0 else 1.0
     return Posterior(b, min(p, 1.0), int(np.sum(w1 > 1e-12) + np.sum(w2 > 1e-12)) - 1)
 

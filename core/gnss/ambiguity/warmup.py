@@ -1,4 +1,5 @@
-"""Compile (or load from numba's cache) and run every ambiguity kernel on tiny problems.
+"""Compile (or load from numba's cache) and run every ambiguity kernel (and the posterior's
+lattice tail) on tiny problems.
 
 The service calls :func:`warm_up` before it reports ready, so the first real fix in the 1 Hz
 fixer thread does not pay the compile time. Returns the seconds it took.
@@ -13,6 +14,7 @@ import numpy as np
 
 from core.gnss.ambiguity.constrained import constrained_search
 from core.gnss.ambiguity.lambda_ils import lambda_search
+from core.gnss.lattice_tail_kernels import lattice_tail_one, lattice_tail_sum
 
 
 def warm_up() -> float:
@@ -28,4 +30,7 @@ def warm_up() -> float:
     constrained_search(phi - G @ (r + 0.01), Qa, G, phi, [0, 1, 2], length_m=0.2, dlength_m=0.05,
                        pitch_rad=0.0, dpitch_rad=math.radians(15), yaw_rad=math.atan2(0.1, 0.17),
                        dyaw_rad=math.radians(30), dd_phase_cov_cyc2=Qa)
+    # the posterior's lattice tail (core.gnss.fail_prob), run on every search's triples
+    lattice_tail_sum(np.array([0.05, 0.2]), np.array([3.0, np.inf]), 0.0, 2)
+    lattice_tail_one(np.array([0.05, 0.2]), 3.0, 0.0, 2)
     return time.perf_counter() - t0
