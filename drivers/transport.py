@@ -86,8 +86,8 @@ class PortReader(threading.Thread):
             try:
                 handle = self._open()
             except Exception as e:  # missing device, permissions, bad URL, no AF_CAN: retry later
+                self._lost(f"open: {e}")           # the state first: whoever sees the count sees it
                 self.counters["open_failures"] += 1
-                self._lost(f"open: {e}")
                 self._stop_event.wait(backoff)
                 backoff = min(2 * backoff, self.backoff_max_s)
                 continue
@@ -100,8 +100,8 @@ class PortReader(threading.Thread):
                 self._read_loop(handle)
                 backoff = self.backoff_min_s
             except Exception as e:  # the device vanished or failed: close and retry
-                self.counters["disconnects"] += 1
                 self._lost(f"read: {e}")
+                self.counters["disconnects"] += 1
             finally:
                 try:
                     self._close(handle)
