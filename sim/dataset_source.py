@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
-import heapq
 import math
 import threading
 from pathlib import Path
@@ -54,7 +53,7 @@ from sim.scenario import GPS_EPOCH, load_scenario
 from sim.sensors import warm_up as sensors_warm_up
 from sim.source import TRUTH, SimEvent
 from sim.ubx_log import read_log, segments
-from sim.world import BLOCK_S, REPLY_DELAY_NS, BroadcastSky, ImuGenerator, _Port, broadcast_ephemerides, \
+from sim.world import REPLY_DELAY_NS, BroadcastSky, ImuGenerator, _Port, broadcast_ephemerides, merged_blocks, \
     build_trajectory
 
 OUTPUT_LATENCY_S = 0.05        # epoch time tag -> first byte on the port (the world source's default)
@@ -187,27 +186,7 @@ class DatasetSource:
             gen = self._gen
             gen.start(t0_ns)
             self._t0_ns, self._running = t0_ns, True
-        heap: list = []
-        seq = 0
-        block = 0
-        while duration == 0 or block * BLOCK_S < duration:
-            t1 = (block + 1) * BLOCK_S if duration == 0 else min((block + 1) * BLOCK_S, duration)
-            with self._lock:
-                new = gen.block(block * BLOCK_S, t1, last=(duration != 0 and t1 >= duration))
-            for ev in new:
-                heapq.heappush(heap, (ev.t_ns, seq, ev))
-                seq += 1
-            limit = t0_ns + round((t1 + gen.horizon_margin_s) * 1e9)
-            while heap and heap[0][0] < limit:
-                ev = heapq.heappop(heap)[2]
-                self._now_s = (ev.t_ns - t0_ns) * 1e-9
-                while self._replies:
-                    port, data = self._replies.pop(0)
-                    yield SimEvent(ev.t_ns + REPLY_DELAY_NS, port, data)
-                yield ev
-            block += 1
-        while heap:
-            yield heapq.heappop(heap)[2]
+        yield from merged_blocks(self, gen, t0_ns, duration)
 
 
 class _DatasetGenerator:

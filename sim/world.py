@@ -203,27 +203,36 @@ class WorldSource:
         yield from faults.apply(self._device_events(gen, t0_ns, duration))
 
     def _device_events(self, gen: _Generator, t0_ns: int, duration: float) -> Iterator[SimEvent]:
-        heap: list = []
-        seq = 0
-        block = 0
-        while duration == 0 or block * BLOCK_S < duration:
-            t1 = (block + 1) * BLOCK_S if duration == 0 else min((block + 1) * BLOCK_S, duration)
-            with self._lock:
-                new = gen.block(block * BLOCK_S, t1, last=(duration != 0 and t1 >= duration))
-            for ev in new:
-                heapq.heappush(heap, (ev.t_ns, seq, ev))
-                seq += 1
-            limit = t0_ns + round((t1 + gen.horizon_margin_s) * 1e9)
-            while heap and heap[0][0] < limit:
-                ev = heapq.heappop(heap)[2]
-                self._now_s = (ev.t_ns - t0_ns) * 1e-9
-                while self._replies:
-                    port, data = self._replies.pop(0)
-                    yield SimEvent(ev.t_ns + REPLY_DELAY_NS, port, data)
-                yield ev
-            block += 1
-        while heap:
-            yield heapq.heappop(heap)[2]
+        return merged_blocks(self, gen, t0_ns, duration)
+
+
+def merged_blocks(src, gen, t0_ns: int, duration: float) -> Iterator[SimEvent]:
+    """The events of ``gen`` (its ``block(t0_s, t1_s, last)`` under ``src._lock``) in time order,
+    block by block: an event leaves once no later block can bring an earlier one (the
+    generator's ``horizon_margin_s``); ``src._now_s`` follows the run, and the configuration
+    replies queued in ``src._replies`` go out just after the event that follows them. Shared by
+    the world source and the dataset player (``sim.dataset_source``)."""
+    heap: list = []
+    seq = 0
+    block = 0
+    while duration == 0 or block * BLOCK_S < duration:
+        t1 = (block + 1) * BLOCK_S if duration == 0 else min((block + 1) * BLOCK_S, duration)
+        with src._lock:
+            new = gen.block(block * BLOCK_S, t1, last=(duration != 0 and t1 >= duration))
+        for ev in new:
+            heapq.heappush(heap, (ev.t_ns, seq, ev))
+            seq += 1
+        limit = t0_ns + round((t1 + gen.horizon_margin_s) * 1e9)
+        while heap and heap[0][0] < limit:
+            ev = heapq.heappop(heap)[2]
+            src._now_s = (ev.t_ns - t0_ns) * 1e-9
+            while src._replies:
+                port, data = src._replies.pop(0)
+                yield SimEvent(ev.t_ns + REPLY_DELAY_NS, port, data)
+            yield ev
+        block += 1
+    while heap:
+        yield heapq.heappop(heap)[2]
 
 
 class ImuGenerator:
